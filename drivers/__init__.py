@@ -1,0 +1,1 @@
+"""polyprune's hardware side: everything that acts, each part with an emulated twin."""

@@ -1,0 +1,4 @@
+"""polyprune's application side: everything that decides.
+
+The garden model, perception, tracking and the application.
+"""

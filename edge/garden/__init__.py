@@ -1,0 +1,1 @@
+"""The garden model: plant types, garden states, metrics, the growth simulator and the policies."""

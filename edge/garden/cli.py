@@ -1,0 +1,87 @@
+"""`polyprune sim`: run garden cycles on the simulator and compare pruning policies."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from edge.errors import UserError
+from edge.garden.cycle import CycleResult, run_cycle
+from edge.garden.policy import POLICIES, PruningSchedule, make_policy
+from edge.garden.report import plot_cycles, results_json, table_ii, write_daily_csv
+from edge.garden.state import PLACEMENTS, load_placement
+from edge.garden.types import PARAMETER_SETS, load_parameter_set
+
+DEFAULT_PARAMS = "research"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("sim", help="run garden cycles on the growth simulator",
+                              description=__doc__)
+    p.add_argument("--placement", default="paper-20",
+                   help=f"seed placement JSON file or packaged name ({', '.join(PLACEMENTS)})")
+    p.add_argument("--days", type=int, default=60, help="cycle length in days (default 60)")
+    p.add_argument("--policy", default="none,analytic",
+                   help=f"policy or comma-separated policies to compare ({', '.join(POLICIES)})")
+    p.add_argument("--params", default=DEFAULT_PARAMS,
+                   help=f"parameter set ({', '.join(PARAMETER_SETS)}) or a JSON file")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the garden")
+    p.add_argument("--first-prune-day", type=int, default=30)
+    p.add_argument("--prune-every", type=int, default=5, help="days between pruning sessions")
+    p.add_argument("--out", type=Path, help="folder for a CSV per policy and a PNG plot")
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    p.set_defaults(func=run_sim)
+    register_demo(subparsers)
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    if args.days < 1:
+        raise UserError(f"--days must be a positive number of days, got {args.days}")
+    names = [n.strip() for n in args.policy.split(",") if n.strip()]
+    if not names:
+        raise UserError("--policy needs at least one policy name")
+    placement = load_placement(args.placement)
+    params = load_parameter_set(args.params)
+    policies = [make_policy(n, params) for n in names]
+    schedule = PruningSchedule(args.first_prune_day, args.prune_every, max(args.days, 1))
+    results: list[CycleResult] = [
+        run_cycle(placement, params, pol, seed=args.seed, days=args.days, schedule=schedule)
+        for pol in policies
+    ]
+    types = placement.type_names
+    if args.out:
+        try:
+            args.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot create output folder {args.out}: {exc.strerror}") from None
+        for r in results:
+            write_daily_csv(r, types, args.out / f"daily_{r.policy}.csv")
+        plot_cycles(results, args.out / "coverage_diversity.png")
+        (args.out / "results.json").write_text(results_json(results))
+    if args.json:
+        print(results_json(results))
+    else:
+        print(f"day {args.days}, placement {placement.name or args.placement},"
+              f" parameters {params.name}, seed {args.seed}")
+        print(table_ii(results, types))
+        if args.out:
+            print(f"wrote {args.out}/daily_*.csv, coverage_diversity.png, results.json",
+                  file=sys.stderr)
+    return 0
+
+
+def register_demo(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("demo", help="compare no pruning with the analytic policy (sim)")
+    p.add_argument("--days", type=int, default=60)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="report folder")
+    p.set_defaults(func=run_demo)
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    ns = argparse.Namespace(
+        placement="paper-20", days=args.days, policy="none,analytic", params=DEFAULT_PARAMS,
+        seed=args.seed, first_prune_day=30, prune_every=5, out=args.out, json=False,
+    )
+    return run_sim(ns)

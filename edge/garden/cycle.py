@@ -1,0 +1,75 @@
+"""A whole garden cycle on the simulator under a pruning policy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.errors import UserError
+from edge.garden.metrics import GardenMetrics
+from edge.garden.policy import Policy, PruneDecision, PruningSchedule
+from edge.garden.sim import GardenSimulator
+from edge.garden.state import GardenState, Placement
+from edge.garden.types import ParameterSet
+
+
+@dataclass(frozen=True)
+class PruneRecord:
+    """A prune the policy decided on a day and the radius (cm) before and after it."""
+
+    day: int
+    decision: PruneDecision
+    radius_before_cm: float
+    radius_after_cm: float
+
+
+@dataclass
+class CycleResult:
+    """Daily metrics (index 0 is day 1), the prunes, and the final state of one cycle."""
+
+    policy: str
+    metrics: list[GardenMetrics] = field(default_factory=list)
+    prunes: list[PruneRecord] = field(default_factory=list)
+    final_state: GardenState | None = None
+
+    @property
+    def final(self) -> GardenMetrics:
+        return self.metrics[-1]
+
+    @property
+    def prune_sessions(self) -> int:
+        return len({p.day for p in self.prunes})
+
+
+def run_cycle(
+    placement: Placement,
+    params: ParameterSet,
+    policy: Policy,
+    *,
+    seed: int = 0,
+    days: int = 60,
+    schedule: PruningSchedule | None = None,
+) -> CycleResult:
+    """Grow `placement` for `days` days, pruning on the schedule's days as `policy` decides.
+
+    The garden (plant parameters, soil, evaporation) depends on `seed` only, so different
+    policies with the same seed start from identical gardens.
+    """
+    if days < 1:
+        raise UserError(f"the number of days must be at least 1, got {days}")
+    schedule = schedule or PruningSchedule(last_day=max(days, 1))
+    sim = GardenSimulator(placement, params, seed)
+    policy_rng = np.random.default_rng([seed, 7919])
+    result = CycleResult(policy.name)
+    for _ in range(days):
+        sim.step()
+        if schedule.is_prune_day(sim.day):
+            for decision in policy.decide(sim.state(), sim, policy_rng):
+                before = float(sim.radius[sim._plant_index(decision.plant_id)])
+                after = sim.prune(decision.plant_id, rate=decision.rate)
+                result.prunes.append(PruneRecord(sim.day, decision, before, after))
+            sim.refresh_canopy()
+        result.metrics.append(sim.metrics())
+    result.final_state = sim.state()
+    return result

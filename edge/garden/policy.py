@@ -1,0 +1,176 @@
+"""Pruning policies: which plants to cut back on a day, by how much, and why.
+
+`none` never prunes. `analytic` is AlphaGardenSim's reference policy: a type whose share of
+the canopy exceeds a threshold is over-represented, and at each sector (plant centres plus
+a few random points) whose 5 x 5 cm window is mostly owned by such a type the tallest plant
+there is pruned by the prune rate. `search` runs the analytic selection at several prune
+rates on a copy of the garden and keeps the rate that maximises a weighted sum of diversity
+and coverage a few days later.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.errors import UserError
+from edge.garden.metrics import metrics_from_labels, owner_map
+from edge.garden.sim import GardenSimulator
+from edge.garden.state import GardenState
+from edge.garden.types import ParameterSet, plant_catalog
+
+
+@dataclass(frozen=True)
+class PruningSchedule:
+    """Prune days of a cycle: from `first_day` every `every_days` days, before `last_day`."""
+
+    first_day: int = 30
+    every_days: int = 5
+    last_day: int = 60
+
+    def __post_init__(self) -> None:
+        if self.first_day < 0 or self.every_days < 1 or self.last_day < self.first_day:
+            raise UserError(
+                f"bad pruning schedule: first_day={self.first_day}, every_days={self.every_days},"
+                f" last_day={self.last_day} (need 0 <= first <= last and every >= 1)"
+            )
+
+    def is_prune_day(self, day: int) -> bool:
+        return (self.first_day <= day < self.last_day
+                and (day - self.first_day) % self.every_days == 0)
+
+
+@dataclass(frozen=True)
+class PruneDecision:
+    """Cut plant `plant_id` back by `rate` (r <- r (1 - rate)); `reason` says why."""
+
+    plant_id: str
+    rate: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class AnalyticConfig:
+    """Parameters of the analytic policy (AlphaGardenSim's values by default)."""
+
+    share_threshold: float = 0.17
+    prune_rate: float = 0.15
+    window_cm: int = 5
+    window_min_cells: int = 20
+    sectors_per_plant: float = 1.1
+
+
+@dataclass
+class Policy:
+    """A pruning policy; `decide` is called on prune days only."""
+
+    name: str = "none"
+
+    def decide(self, state: GardenState, sim: GardenSimulator | None = None,
+               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+        return []
+
+
+@dataclass
+class AnalyticPolicy(Policy):
+    name: str = "analytic"
+    config: AnalyticConfig = field(default_factory=AnalyticConfig)
+
+    def decide(self, state: GardenState, sim: GardenSimulator | None = None,
+               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+        return select_prunes(state, self.config.prune_rate, self.config,
+                             rng or np.random.default_rng(state.day))
+
+
+@dataclass
+class SearchPolicy(Policy):
+    """Analytic selection with the prune rate chosen by look-ahead on a simulator copy."""
+
+    name: str = "search"
+    config: AnalyticConfig = field(default_factory=AnalyticConfig)
+    rates: Sequence[float] = (0.05, 0.1, 0.16, 0.2, 0.3, 0.4)
+    lookahead_days: int = 5
+    params: ParameterSet | None = None
+
+    def weights(self, day: int) -> tuple[float, float]:
+        """(w_diversity, w_coverage): w1 = (day - 20) / 50 clipped to 0..1, w2 = 1 - w1."""
+        w1 = float(np.clip((day - 20) / 50, 0.0, 1.0))
+        return w1, 1.0 - w1
+
+    def decide(self, state: GardenState, sim: GardenSimulator | None = None,
+               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+        rng = rng or np.random.default_rng(state.day)
+        if sim is None:
+            if self.params is None:
+                raise ValueError("the search policy needs a simulator or a parameter set")
+            sim = GardenSimulator.from_state(state, self.params, seed=state.day)
+        w_div, w_cov = self.weights(state.day)
+        best: tuple[float, list[PruneDecision]] | None = None
+        seed = int(rng.integers(1 << 31))
+        for rate in self.rates:
+            decisions = select_prunes(state, rate, self.config, np.random.default_rng(seed))
+            trial = sim.copy()
+            for d in decisions:
+                trial.prune(d.plant_id, rate=d.rate)
+            trial.run(self.lookahead_days)
+            m = trial.metrics()
+            score = w_div * m.diversity + w_cov * m.coverage
+            if best is None or score > best[0] + 1e-12:
+                best = (score, [PruneDecision(d.plant_id, d.rate,
+                                              f"{d.reason}; rate {rate:g} scored {score:.3f}")
+                                for d in decisions])
+        return best[1] if best else []
+
+
+def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
+                  rng: np.random.Generator) -> list[PruneDecision]:
+    """The analytic selection: plants of over-represented types owning their sector's window."""
+    owner = owner_map(state)
+    plants = state.plants
+    labels = np.array([0] + [plant_catalog().label_id(p.type) for p in plants], np.uint8)[owner]
+    m = metrics_from_labels(labels, state.placement.type_names)
+    canopy = sum(m.per_type.values())
+    if canopy <= 0:
+        return []
+    shares = {t: c / canopy for t, c in m.per_type.items()}
+    over = {t for t, s in shares.items() if s > config.share_threshold}
+    if not over:
+        return []
+    rows, cols = owner.shape
+    centres = [state.disks[p.id].center_cm for p in plants if state.stages[p.id].visible]
+    extra = max(0, round(config.sectors_per_plant * len(plants)) - len(centres))
+    sectors = centres + [(float(rng.uniform(0, cols)), float(rng.uniform(0, rows)))
+                         for _ in range(extra)]
+    half = config.window_cm // 2
+    chosen: dict[str, PruneDecision] = {}
+    for x, y in sectors:
+        c, r = int(x), int(y)
+        window = owner[max(0, r - half): r + half + 1, max(0, c - half): c + half + 1]
+        ids, counts = np.unique(window[window > 0], return_counts=True)
+        for idx in ids[np.argsort(-counts)]:
+            plant = plants[idx - 1]
+            owned = int(counts[ids == idx][0])
+            if plant.type in over and owned > config.window_min_cells and plant.id not in chosen:
+                chosen[plant.id] = PruneDecision(
+                    plant.id, rate,
+                    f"{plant.type} holds {shares[plant.type]:.0%} of the canopy"
+                    f" (over {config.share_threshold:.0%}); owns {owned} of"
+                    f" {config.window_cm * config.window_cm} cells at ({x:.0f}, {y:.0f}) cm",
+                )
+            break  # the window's main owner only: the tallest plant there
+    return list(chosen.values())
+
+
+POLICIES = ("none", "analytic", "search")
+
+
+def make_policy(name: str, params: ParameterSet | None = None) -> Policy:
+    if name == "none":
+        return Policy()
+    if name == "analytic":
+        return AnalyticPolicy()
+    if name == "search":
+        return SearchPolicy(params=params)
+    raise UserError(f"unknown policy {name!r} (choose from {', '.join(POLICIES)})")

@@ -1,0 +1,60 @@
+"""Pruning policies and the schedule."""
+
+import numpy as np
+
+from edge.garden.cycle import run_cycle
+from edge.garden.policy import AnalyticPolicy, PruningSchedule, SearchPolicy, make_policy
+from edge.garden.sim import GardenSimulator
+from edge.garden.state import Bed, Disk, GardenState, Placement, Plant, Stage, load_placement
+from edge.garden.types import load_parameter_set
+
+
+def test_schedule_defaults_are_the_papers():
+    s = PruningSchedule()
+    assert [d for d in range(1, 61) if s.is_prune_day(d)] == [30, 35, 40, 45, 50, 55]
+
+
+def _dominated_state() -> GardenState:
+    plants = (Plant("big", "kale", (20, 20)), Plant("small", "sorrel", (60, 60)),
+              Plant("mid", "cilantro", (60, 20)))
+    return GardenState(
+        35, Placement(Bed(80, 80), plants),
+        {"big": Disk((20, 20), 18), "small": Disk((60, 60), 4), "mid": Disk((60, 20), 5)},
+        {p.id: Stage.GROWTH for p in plants}, {"big": 9, "small": 2, "mid": 2},
+    )
+
+
+def test_analytic_prunes_the_over_represented_type_with_a_reason():
+    decisions = AnalyticPolicy().decide(_dominated_state(), rng=np.random.default_rng(0))
+    assert [d.plant_id for d in decisions] == ["big"]
+    assert decisions[0].rate == 0.15
+    assert "kale holds" in decisions[0].reason and "over 17%" in decisions[0].reason
+
+
+def test_none_prunes_nothing_and_unknown_policy_is_refused():
+    assert make_policy("none").decide(_dominated_state()) == []
+    try:
+        make_policy("random")
+    except Exception as exc:
+        assert "unknown policy 'random'" in str(exc)
+    else:
+        raise AssertionError("an unknown policy must be refused")
+
+
+def test_search_picks_a_rate_from_its_list():
+    params = load_parameter_set("research")
+    state = _dominated_state()
+    sim = GardenSimulator.from_state(state, params)
+    decisions = SearchPolicy().decide(state, sim, np.random.default_rng(1))
+    assert [d.plant_id for d in decisions] == ["big"]
+    assert decisions[0].rate in SearchPolicy().rates
+
+
+def test_pruning_raises_diversity_and_costs_coverage_over_a_cycle():
+    params = load_parameter_set("research")
+    p = load_placement("paper-20")
+    free = run_cycle(p, params, make_policy("none"), seed=0, days=60)
+    pruned = run_cycle(p, params, make_policy("analytic"), seed=0, days=60)
+    assert pruned.prunes and {r.day for r in pruned.prunes} <= {30, 35, 40, 45, 50, 55}
+    assert pruned.final.coverage < free.final.coverage
+    assert pruned.final.diversity > free.final.diversity

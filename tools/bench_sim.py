@@ -1,0 +1,55 @@
+#!/usr/bin/env python3
+"""Benchmark the growth simulator: seconds per simulated day and peak memory.
+
+Runs 60-day cycles of the paper's 20-plant placement (150 x 150 cm, 1 cm grid) with the
+policies given and prints the median seconds per simulated day over the repeats, the peak
+Python heap during one cycle (tracemalloc) and the process's peak resident set size.
+
+    python tools/bench_sim.py [--params research|calibrated] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import time
+import tracemalloc
+
+from edge.garden.cycle import run_cycle
+from edge.garden.policy import make_policy
+from edge.garden.state import load_placement
+from edge.garden.types import load_parameter_set
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--params", default="research")
+    ap.add_argument("--placement", default="paper-20")
+    ap.add_argument("--days", type=int, default=60)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--policies", default="none,analytic,search")
+    args = ap.parse_args()
+    placement = load_placement(args.placement)
+    params = load_parameter_set(args.params)
+    print(f"placement {args.placement} ({len(placement.plants)} plants), params {params.name},"
+          f" {args.days} days, {args.repeats} repeats")
+    for name in args.policies.split(","):
+        policy = make_policy(name, params)
+        per_day = []
+        for seed in range(args.repeats):
+            t0 = time.perf_counter()
+            run_cycle(placement, params, policy, seed=seed, days=args.days)
+            per_day.append((time.perf_counter() - t0) / args.days)
+        tracemalloc.start()
+        run_cycle(placement, params, policy, seed=0, days=args.days)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        print(f"{name:>9}: {statistics.median(per_day) * 1000:7.2f} ms per simulated day"
+              f" (min {min(per_day) * 1000:.2f}), peak heap {peak / 2**20:6.1f} MiB")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak resident set size of the process: {rss:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
