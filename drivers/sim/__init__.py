@@ -1,0 +1,54 @@
+"""The digital twin's garden for the cameras: plant looks, overhead and on-board rendering.
+
+    appearance = GardenAppearance(seed=0)
+    frame = render_overhead(state, appearance)           # image + labels, instances, disks, leaves
+    view = render_onboard(frame, OnboardCamera(height_cm=70), x_cm=40, y_cm=60)
+    appearance.cut(state, "kale_1", point_cm=(20, 15), radius_cm=2)   # later renders omit it
+"""
+
+from drivers.sim.appearance import (
+    YOUNG_RADIUS_CM,
+    CutRecord,
+    DrawnLeaf,
+    GardenAppearance,
+    Leaf,
+    PlantAppearance,
+)
+from drivers.sim.camera import OnboardCamera, OnboardFrame, render_onboard
+from drivers.sim.render import (
+    PAPER_FULL_BED_PX,
+    PX_PER_CM,
+    LeafTruth,
+    OverheadFrame,
+    combine_halves,
+    label_palette_rgb,
+    labels_to_rgb,
+    render_overhead,
+    rgb_to_labels,
+)
+from drivers.sim.styles import LeafStyle, leaf_style
+from drivers.sim.textures import DayLighting
+
+__all__ = [
+    "PAPER_FULL_BED_PX",
+    "PX_PER_CM",
+    "YOUNG_RADIUS_CM",
+    "CutRecord",
+    "DayLighting",
+    "DrawnLeaf",
+    "GardenAppearance",
+    "Leaf",
+    "LeafStyle",
+    "LeafTruth",
+    "OnboardCamera",
+    "OnboardFrame",
+    "OverheadFrame",
+    "PlantAppearance",
+    "combine_halves",
+    "label_palette_rgb",
+    "labels_to_rgb",
+    "leaf_style",
+    "render_onboard",
+    "render_overhead",
+    "rgb_to_labels",
+]
