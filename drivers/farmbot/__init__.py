@@ -1,1 +1,73 @@
-"""The FarmBot link: both sides of the Arduino / Farmduino firmware 6.6.x serial protocol."""
+"""The FarmBot link: both sides of the Arduino / Farmduino firmware 6.6.x serial protocol.
+
+- `codec`: the lines on the wire (Command, Report, Position), byte for byte;
+- `params`, `motion`, `pins`: the firmware's parameters, speed profile and pins, as data;
+- `emulator`: a behavioural emulator of the firmware (with pin hooks and faults on demand),
+  served on a pseudo-terminal by `pty_server`;
+- `link`: the asyncio serial client (connection state machine, one command in flight,
+  e-stop bypassing the queue, reconnects);
+- `gantry`: moves in mm with soft limits, homing, pins and servos;
+- `cli`: `polyprune farmbot emulate` and `polyprune hw gantry`.
+"""
+
+from drivers.farmbot.codec import Command, Position, Report
+from drivers.farmbot.emulator import FirmwareEmulator, Geometry
+from drivers.farmbot.errors import (
+    AxisStalled,
+    CommandFailed,
+    EmergencyStopped,
+    FarmbotError,
+    FirmwareReset,
+    FirmwareTimeout,
+    FirmwareUnresponsive,
+    InvalidCommand,
+    LimitError,
+    LinkLost,
+    MoveAborted,
+    MoveUnconfirmed,
+    NotConfigured,
+    PositionMismatch,
+    PositionUnknown,
+    ReplyLost,
+    UnsupportedFirmware,
+)
+from drivers.farmbot.gantry import Gantry, GantryLimits
+from drivers.farmbot.link import FarmbotLink, LinkConfig, LinkState
+from drivers.farmbot.pins import PinMode, PinWrite, ServoMove, ValueMode
+from drivers.farmbot.pty_server import EmulatorThread, PtyServer
+
+__all__ = [
+    "AxisStalled",
+    "Command",
+    "CommandFailed",
+    "EmergencyStopped",
+    "EmulatorThread",
+    "FarmbotError",
+    "FarmbotLink",
+    "FirmwareEmulator",
+    "FirmwareReset",
+    "FirmwareTimeout",
+    "FirmwareUnresponsive",
+    "Gantry",
+    "GantryLimits",
+    "Geometry",
+    "InvalidCommand",
+    "LimitError",
+    "LinkConfig",
+    "LinkLost",
+    "LinkState",
+    "MoveAborted",
+    "MoveUnconfirmed",
+    "NotConfigured",
+    "PinMode",
+    "PinWrite",
+    "Position",
+    "PositionMismatch",
+    "PositionUnknown",
+    "PtyServer",
+    "ReplyLost",
+    "Report",
+    "ServoMove",
+    "UnsupportedFirmware",
+    "ValueMode",
+]

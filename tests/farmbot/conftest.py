@@ -1,5 +1,5 @@
-"""Fixtures for the FarmBot link tests: the real firmware transcript, and an emulator wired
-to an in-memory capture."""
+"""Fixtures for the FarmBot link tests: the real firmware transcript, an emulator wired to
+an in-memory capture, and an emulator served on a real pty with a link connected to it."""
 
 from __future__ import annotations
 
@@ -11,7 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from drivers.farmbot import params as P
 from drivers.farmbot.emulator import FirmwareEmulator
+from drivers.farmbot.link import FarmbotLink, LinkConfig, LinkState
+from drivers.farmbot.pty_server import PtyServer
 
 DATA = Path(__file__).parent / "data"
 TRANSCRIPT = DATA / "firmware-transcript-6.6.23.txt"
@@ -117,3 +120,73 @@ async def configured(wire: Wire, values: dict[int, int] | None = None) -> None:
     for n, (pid, value) in enumerate(sorted((values or {}).items()), start=100):
         assert (await wire.command(f"F22 P{pid} V{value} Q{n}"))[-1] == f"R02 Q{n}"
     assert (await wire.command("F22 P2 V1 Q99"))[-1] == "R02 Q99"
+
+
+@dataclass
+class Bench:
+    """An emulator on a real pty (with a stable symlink), and links made to it."""
+
+    emulator: FirmwareEmulator
+    server: PtyServer
+    links: list[FarmbotLink] = field(default_factory=list)
+
+    @property
+    def port(self) -> str:
+        return f"serial://{self.server.path}"
+
+    def config(self, **overrides: object) -> LinkConfig:
+        """A link configuration for this bench: encoders on, fast timeouts."""
+        options: dict[str, object] = {
+            "parameters": dict(P.GENESIS_ENCODERS),
+            "home_at_start": ("z", "y", "x"),
+            "time_scale": self.emulator.time_scale,
+            "first_line_timeout_s": 0.3,
+            "command_timeout_s": 0.5,
+            "move_margin_s": 1.0,
+            "reconnect_min_s": 0.05,
+            "reconnect_max_s": 0.2,
+        }
+        options.update(overrides)
+        return LinkConfig(self.port, **options)  # type: ignore[arg-type]
+
+    async def link(self, **overrides: object) -> FarmbotLink:
+        """A started link (READY) with config(**overrides)."""
+        link = FarmbotLink(self.config(**overrides))
+        self.links.append(link)
+        await link.start(timeout_s=10.0)
+        return link
+
+    def received_since(self, mark: int) -> list[str]:
+        """Command lines the emulator read after `mark` (= len(emulator.received) then)."""
+        return self.emulator.received[mark:]
+
+
+async def wait_state(link: FarmbotLink, *states: LinkState, timeout_s: float = 10.0) -> None:
+    """Wait until the link is in one of `states`."""
+    async def poll() -> None:
+        while link.state not in states:
+            await asyncio.sleep(0.005)
+
+    await asyncio.wait_for(poll(), timeout_s)
+
+
+async def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    """Wait until predicate() is true."""
+    async def poll() -> None:
+        while not predicate():
+            await asyncio.sleep(0.002)
+
+    await asyncio.wait_for(poll(), timeout_s)
+
+
+@pytest.fixture
+async def bench(tmp_path: Path) -> AsyncIterator[Bench]:
+    """An emulator at TIME_SCALE on a pty linked as tmp_path/ttyFARMBOT."""
+    emulator = FirmwareEmulator(time_scale=TIME_SCALE)
+    server = PtyServer(emulator, link_path=tmp_path / "ttyFARMBOT")
+    await server.start()
+    made = Bench(emulator, server)
+    yield made
+    for link in made.links:
+        await link.close()
+    await server.stop()
