@@ -14,6 +14,7 @@ from edge.errors import UserError
 # in `func`, which takes the parsed namespace and returns an exit status.
 REGISTRARS: tuple[str, ...] = (
     "edge.garden.cli",
+    "drivers.farmbot.cli",
 )
 
 
