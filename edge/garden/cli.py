@@ -13,7 +13,7 @@ from edge.garden.report import plot_cycles, results_json, table_ii, write_daily_
 from edge.garden.state import PLACEMENTS, load_placement
 from edge.garden.types import PARAMETER_SETS, load_parameter_set
 
-DEFAULT_PARAMS = "research"
+DEFAULT_PARAMS = "calibrated"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -93,6 +93,7 @@ class GardenSimulator:
         self.last_light = np.zeros(n)
         self.last_water_vwc_cells = np.zeros(n)
         self.total_water_ml = 0.0
+        self._irrigation_cache: dict[tuple[Irrigation, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     # ----- construction from an observation -----
 
@@ -192,22 +193,37 @@ class GardenSimulator:
 
     def _irrigate(self, irrigation: Sequence[Irrigation]) -> np.ndarray:
         w = self.params.water
+        key = tuple(irrigation)
+        cached = self._irrigation_cache.get(key)
+        if cached is None:
+            cached = self._irrigation_pattern(irrigation)
+            self._irrigation_cache[key] = cached
+        added_vwc, watered = cached
+        self.total_water_ml += sum(max(0.0, d.dose_ml) for d in irrigation)
+        self.vwc = np.minimum(self.vwc + added_vwc, w.max_vwc)
+        return watered
+
+    def _irrigation_pattern(
+        self, irrigation: Sequence[Irrigation]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The vwc added per cell by these doses, and which cells they wet."""
+        w = self.params.water
         added_ml = np.zeros((self.rows, self.cols), dtype=np.float64)
         r_out, r_in = w.irrigation_outer_radius_cm, w.irrigation_inner_radius_cm
+        span = max(r_out - r_in, 1e-9)
         for dose in irrigation:
+            if dose.dose_ml <= 0:
+                continue
             d = np.hypot(self._xx - dose.x_cm, self._yy - dose.y_cm)
             # inner rings get more: weight 2 inside r_in, falling linearly to 1 at r_out
-            span = max(r_out - r_in, 1e-9)
             weight = np.where(d <= r_in, 2.0, np.where(d <= r_out, 1.0 + (r_out - d) / span, 0.0))
             total = weight.sum()
-            if total > 0 and dose.dose_ml > 0:
+            if total > 0:
                 added_ml += weight * (dose.dose_ml / total)
-                self.total_water_ml += dose.dose_ml
         if w.lateral_spread_cm > 0 and added_ml.any():
             added_ml = cv2.GaussianBlur(added_ml, (0, 0), w.lateral_spread_cm,
                                         borderType=cv2.BORDER_REFLECT)
-        self.vwc = np.minimum(self.vwc + added_ml / w.soil_depth_cm, w.max_vwc)
-        return added_ml > 1e-6
+        return added_ml / w.soil_depth_cm, added_ml > 1e-6
 
     def _masks(self) -> tuple[np.ndarray, np.ndarray]:
         visible = (self.stage >= _GROW) & (self.stage <= _WILT) & (self.radius > 0)
@@ -220,16 +236,18 @@ class GardenSimulator:
         cells = masks.reshape(n, -1).sum(axis=1).astype(np.float64)
         light = np.zeros(n)
         owner = np.zeros((self.rows, self.cols), dtype=np.int32)
-        if n and visible.any():
-            # rank plants per cell by height (ties: larger radius first); -1 where not covering
-            key = self.height + 1e-6 * self.radius
-            stacked = np.where(masks, key[:, None, None], -1.0)
-            order = np.argsort(-stacked, axis=0, kind="stable")[:3]
+        vis = np.flatnonzero(visible)
+        if vis.size:
+            # rank visible plants per cell by height (ties: larger radius); -1 where not covering
+            key = (self.height + 1e-6 * self.radius)[vis].astype(np.float32)
+            stacked = np.where(masks[vis], key[:, None, None], np.float32(-1.0))
+            depth = min(3, vis.size)
+            order = np.argsort(-stacked, axis=0, kind="stable")[:depth]
             top = np.take_along_axis(stacked, order, axis=0)
-            for rank, weight in enumerate(self.params.constants.light_weights[: order.shape[0]]):
+            for rank, weight in enumerate(self.params.constants.light_weights[:depth]):
                 covered = top[rank] >= 0
-                light += weight * np.bincount(order[rank][covered], minlength=n)
-            owner = np.where(top[0] >= 0, order[0] + 1, 0).astype(np.int32)
+                light[vis] += weight * np.bincount(order[rank][covered], minlength=vis.size)
+            owner = np.where(top[0] >= 0, vis[order[0]] + 1, 0).astype(np.int32)
         self.last_owner = owner
         return light, cells
 
@@ -271,9 +289,10 @@ class GardenSimulator:
 
     def _evaporate(self, watered: np.ndarray) -> None:
         w = self.params.water
-        wet = self.rng.normal(*w.evaporation_watered_vwc, size=watered.shape)
-        dry = self.rng.normal(*w.evaporation_dry_vwc, size=watered.shape)
-        self.vwc = np.clip(self.vwc - np.where(watered, wet, dry).clip(0), 0, w.max_vwc)
+        z = self.rng.standard_normal(watered.shape)
+        (wet_mean, wet_sd), (dry_mean, dry_sd) = w.evaporation_watered_vwc, w.evaporation_dry_vwc
+        loss = np.where(watered, wet_mean + wet_sd * z, dry_mean + dry_sd * z)
+        self.vwc = np.clip(self.vwc - loss.clip(0), 0, w.max_vwc)
 
     def _update_distances(self) -> None:
         cx = self.center[:, 0].astype(np.float32)[:, None, None]

@@ -1,0 +1,293 @@
+"""Fit the simulator's free parameters to the real garden's day-60 measurements (Table II).
+
+The target is the seed paper's Table II: per-type normalised coverage v_i(60), diversity
+and coverage of cycle 1L (no pruning). The fit averages day-60 metrics over several
+random seeds and seed placements of the paper's protocol (two plants of each of the ten
+types on 1.5 x 1.5 m, 200 mL per plant each morning) and minimises the squared error with a
+separable CMA-ES in numpy. Cycle 1R (rotary pruner, analytic policy) is held out for
+validation, on seeds and placements the fit did not see.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.garden.cycle import CycleResult, run_cycle
+from edge.garden.placement import random_placement
+from edge.garden.policy import Policy, PruningSchedule
+from edge.garden.state import Placement, load_placement
+from edge.garden.types import ParameterSet, plant_catalog
+
+TABLE_II_1L = {"kale": 0.158, "turnip": 0.085, "borage": 0.122, "swiss_chard": 0.105,
+               "arugula": 0.098, "radicchio": 0.034, "red_lettuce": 0.000, "cilantro": 0.062,
+               "green_lettuce": 0.028, "sorrel": 0.002}
+TABLE_II_1L_TOTALS = {"diversity": 0.856, "coverage": 0.924}
+TABLE_II_1R = {"kale": 0.102, "turnip": 0.043, "borage": 0.076, "swiss_chard": 0.102,
+               "arugula": 0.121, "radicchio": 0.059, "red_lettuce": 0.057, "cilantro": 0.078,
+               "green_lettuce": 0.095, "sorrel": 0.031}
+TABLE_II_1R_TOTALS = {"diversity": 0.970, "coverage": 0.784, "prunes": 42, "sessions": 6}
+
+
+@dataclass(frozen=True)
+class FreeParameter:
+    """One fitted parameter: where it lives in the parameter set and its plausible range."""
+
+    path: tuple[str, ...]  # e.g. ("types", "kale", "c1") or ("water", "soil_depth_cm")
+    low: float
+    high: float
+    log: bool = False
+
+    @property
+    def name(self) -> str:
+        return ".".join(self.path)
+
+    def to_value(self, u: float) -> float:
+        """Map u in 0..1 onto the range (log-uniform when `log`)."""
+        u = min(1.0, max(0.0, u))
+        if self.log:
+            return math.exp(math.log(self.low) + u * (math.log(self.high) - math.log(self.low)))
+        return self.low + u * (self.high - self.low)
+
+    def to_unit(self, value: float) -> float:
+        if self.log:
+            span = math.log(self.high) - math.log(self.low)
+            return (math.log(value) - math.log(self.low)) / span
+        return (value - self.low) / (self.high - self.low)
+
+
+def free_parameters(base: ParameterSet) -> list[FreeParameter]:
+    """Per type: c1, max radius, germination and maturation (means); the water constants."""
+    catalog = plant_catalog()
+    out: list[FreeParameter] = []
+    for t in catalog.types:
+        g = base.growth(t.name)
+        out += [
+            FreeParameter(("types", t.name, "c1"), 0.02, 0.6, log=True),
+            FreeParameter(("types", t.name, "max_radius_cm"), 0.6 * t.r_max_cm, 2.0 * t.r_max_cm),
+            FreeParameter(("types", t.name, "germination_days"),
+                          max(2.0, g.germination_days[0] - 4), g.germination_days[0] + 4),
+            FreeParameter(("types", t.name, "maturation_days"),
+                          g.maturation_days[0] - 10, g.maturation_days[0] + 10),
+        ]
+    out += [
+        FreeParameter(("water", "soil_depth_cm"), 2.0, 30.0, log=True),
+        FreeParameter(("water", "irrigation_outer_radius_cm"), 8.0, 25.0),
+        FreeParameter(("water", "evaporation_watered_vwc"), 0.005, 0.05, log=True),
+    ]
+    return out
+
+
+def apply(base: ParameterSet, space: Sequence[FreeParameter], values: Sequence[float],
+          name: str = "calibrated", provenance: str = "") -> ParameterSet:
+    """A copy of `base` with the free parameters set (means; spreads kept)."""
+    doc = base.model_dump(mode="python")
+    for p, v in zip(space, values, strict=True):
+        node = doc
+        for key in p.path[:-1]:
+            node = node[key]
+        leaf = p.path[-1]
+        node[leaf] = (v, node[leaf][1]) if isinstance(node[leaf], (tuple, list)) else v
+    doc["name"], doc["provenance"] = name, provenance or base.provenance
+    return ParameterSet.model_validate(doc)
+
+
+def current_values(params: ParameterSet, space: Sequence[FreeParameter]) -> list[float]:
+    doc = params.model_dump(mode="python")
+    values = []
+    for p in space:
+        node = doc
+        for key in p.path:
+            node = node[key]
+        values.append(float(node[0] if isinstance(node, (tuple, list)) else node))
+    return values
+
+
+def protocol_scenarios(count: int, seed: int = 0) -> list[tuple[Placement, int]]:
+    """The paper's 20-plant placement plus random placements of its protocol, with seeds."""
+    rng = np.random.default_rng(seed)
+    names = plant_catalog().names
+    out = [(load_placement("paper-20"), seed)]
+    for k in range(1, count):
+        out.append((random_placement(names, rng, name=f"protocol-{k}"), seed + k))
+    return out
+
+
+@dataclass(frozen=True)
+class CycleSummary:
+    """Day-final metrics averaged over scenarios."""
+
+    normalised: dict[str, float]
+    diversity: float
+    coverage: float
+    prunes: float
+    sessions: float
+    chosen_types: dict[str, float]
+
+
+def summarise(results: Sequence[CycleResult], placements: Sequence[Placement]) -> CycleSummary:
+    names = plant_catalog().names
+    chosen: dict[str, float] = {}
+    for r, pl in zip(results, placements, strict=True):
+        for p in r.prunes:
+            t = pl.plant(p.decision.plant_id).type
+            chosen[t] = chosen.get(t, 0.0) + 1.0 / len(results)
+    return CycleSummary(
+        normalised={n: float(np.mean([r.final.normalised.get(n, 0.0) for r in results]))
+                    for n in names},
+        diversity=float(np.mean([r.final.diversity for r in results])),
+        coverage=float(np.mean([r.final.coverage for r in results])),
+        prunes=float(np.mean([len(r.prunes) for r in results])),
+        sessions=float(np.mean([r.prune_sessions for r in results])),
+        chosen_types=chosen,
+    )
+
+
+def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
+             policy: Policy | None = None, days: int = 60) -> CycleSummary:
+    policy = policy or Policy()
+    results = [run_cycle(pl, params, policy, seed=s, days=days,
+                         schedule=PruningSchedule(30, 5, days)) for pl, s in scenarios]
+    return summarise(results, [pl for pl, _ in scenarios])
+
+
+def loss_1l(summary: CycleSummary) -> float:
+    """Squared error against Table II 1L: per-type v_i, plus the totals (weighted)."""
+    per_type = sum((summary.normalised[n] - v) ** 2 for n, v in TABLE_II_1L.items())
+    totals = ((summary.coverage - TABLE_II_1L_TOTALS["coverage"]) ** 2
+              + (summary.diversity - TABLE_II_1L_TOTALS["diversity"]) ** 2)
+    return per_type + 0.5 * totals
+
+
+def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
+                           list[tuple[Placement, int]]]) -> float:
+    base, space, values, scenarios = args
+    return loss_1l(evaluate(apply(base, space, values), scenarios))
+
+
+@dataclass
+class FitResult:
+    values: list[float]
+    loss: float
+    evaluations: int
+    history: list[float]
+
+
+def sep_cma_es(
+    fun: Callable[[list[np.ndarray]], list[float]],
+    x0: np.ndarray,
+    sigma0: float,
+    generations: int,
+    rng: np.random.Generator,
+    popsize: int | None = None,
+    progress: Callable[[int, float, float], None] | None = None,
+) -> tuple[np.ndarray, float, int, list[float]]:
+    """Separable CMA-ES (diagonal covariance) minimising `fun` over the unit box.
+
+    `fun` takes a batch of candidate vectors and returns their losses. Candidates are
+    clipped to [0, 1]. Returns the best vector, its loss, the evaluation count and the best
+    loss per generation.
+    """
+    n = x0.size
+    lam = popsize or 4 + int(3 * math.log(n))
+    mu = lam // 2
+    weights = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+    weights /= weights.sum()
+    mu_eff = 1.0 / (weights**2).sum()
+    c_sigma = (mu_eff + 2) / (n + mu_eff + 5)
+    d_sigma = 1 + 2 * max(0.0, math.sqrt((mu_eff - 1) / (n + 1)) - 1) + c_sigma
+    c_c = (4 + mu_eff / n) / (n + 4 + 2 * mu_eff / n)
+    # the separable variant learns faster: (n + 2) / 3 times the full-covariance rates
+    c_1 = (n + 2) / 3 * 2 / ((n + 1.3) ** 2 + mu_eff)
+    c_mu = min(1 - c_1, (n + 2) / 3 * 2 * (mu_eff - 2 + 1 / mu_eff) / ((n + 2) ** 2 + mu_eff))
+    chi_n = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n * n))
+    mean, sigma = x0.astype(float).copy(), sigma0
+    diag = np.ones(n)
+    p_sigma, p_c = np.zeros(n), np.zeros(n)
+    best_x, best_f, evals, history = mean.copy(), math.inf, 0, []
+    for gen in range(generations):
+        z = rng.standard_normal((lam, n))
+        y = z * np.sqrt(diag)
+        xs = np.clip(mean + sigma * y, 0.0, 1.0)
+        fs = np.asarray(fun(list(xs)), dtype=float)
+        evals += lam
+        order = np.argsort(fs)
+        if fs[order[0]] < best_f:
+            best_f, best_x = float(fs[order[0]]), xs[order[0]].copy()
+        history.append(best_f)
+        # step in the clipped space so the mean follows what was really evaluated
+        y_sel = (xs[order[:mu]] - mean) / sigma
+        y_w = weights @ y_sel
+        mean = mean + sigma * y_w
+        p_sigma = (1 - c_sigma) * p_sigma + math.sqrt(c_sigma * (2 - c_sigma) * mu_eff) * (
+            y_w / np.sqrt(diag))
+        h_sigma = float(np.linalg.norm(p_sigma) / math.sqrt(1 - (1 - c_sigma) ** (2 * (gen + 1)))
+                        < (1.4 + 2 / (n + 1)) * chi_n)
+        p_c = (1 - c_c) * p_c + h_sigma * math.sqrt(c_c * (2 - c_c) * mu_eff) * y_w
+        diag = ((1 - c_1 - c_mu) * diag + c_1 * p_c**2
+                + c_mu * (weights[:, None] * y_sel**2).sum(axis=0))
+        sigma *= math.exp((c_sigma / d_sigma) * (np.linalg.norm(p_sigma) / chi_n - 1))
+        sigma = min(sigma, 0.5)
+        if progress:
+            progress(gen + 1, best_f, sigma)
+    return best_x, best_f, evals, history
+
+
+def fit(
+    base: ParameterSet,
+    start: ParameterSet,
+    scenarios: Sequence[tuple[Placement, int]],
+    generations: int,
+    seed: int = 0,
+    workers: int = 1,
+    popsize: int | None = None,
+    sigma0: float = 0.15,
+    progress: Callable[[int, float, float], None] | None = None,
+) -> FitResult:
+    """Minimise the 1L loss from `start`'s values; `base` supplies everything not fitted."""
+    space = free_parameters(base)
+    x0 = np.clip([p.to_unit(v) for p, v in zip(space, current_values(start, space),
+                                               strict=True)], 0.0, 1.0)
+    scen = list(scenarios)
+
+    def batch(xs: list[np.ndarray]) -> list[float]:
+        jobs = [(base, space, [p.to_value(u) for p, u in zip(space, x, strict=True)], scen)
+                for x in xs]
+        if workers > 1:
+            with ProcessPoolExecutor(workers) as pool:
+                return list(pool.map(_objective, jobs))
+        return [_objective(j) for j in jobs]
+
+    best_x, best_f, evals, history = sep_cma_es(batch, x0, sigma0, generations,
+                                                np.random.default_rng(seed), popsize, progress)
+    return FitResult([p.to_value(u) for p, u in zip(space, best_x, strict=True)], best_f,
+                     evals, history)
+
+
+def comparison_table(no_prune: CycleSummary, analytic: CycleSummary) -> str:
+    """Per type: paper 1L / simulated no-prune, paper 1R / simulated analytic; then totals."""
+    head = (f"{'plant type':<15}{'paper 1L':>10}{'sim none':>10}{'paper 1R':>10}"
+            f"{'sim analytic':>14}")
+    lines = [head, "-" * len(head)]
+    for n in plant_catalog().names:
+        lines.append(f"{n:<15}{TABLE_II_1L[n]:>10.3f}{no_prune.normalised[n]:>10.3f}"
+                     f"{TABLE_II_1R[n]:>10.3f}{analytic.normalised[n]:>14.3f}")
+    lines.append("-" * len(head))
+    lines.append(f"{'DIVERSITY':<15}{TABLE_II_1L_TOTALS['diversity']:>10.3f}"
+                 f"{no_prune.diversity:>10.3f}{TABLE_II_1R_TOTALS['diversity']:>10.3f}"
+                 f"{analytic.diversity:>14.3f}")
+    lines.append(f"{'COVERAGE':<15}{TABLE_II_1L_TOTALS['coverage']:>10.3f}"
+                 f"{no_prune.coverage:>10.3f}{TABLE_II_1R_TOTALS['coverage']:>10.3f}"
+                 f"{analytic.coverage:>14.3f}")
+    lines.append(f"{'prunes':<15}{'':>10}{'':>10}{TABLE_II_1R_TOTALS['prunes']:>10d}"
+                 f"{analytic.prunes:>14.1f}")
+    lines.append(f"{'sessions':<15}{'':>10}{'':>10}{TABLE_II_1R_TOTALS['sessions']:>10d}"
+                 f"{analytic.sessions:>14.1f}")
+    chosen = ", ".join(f"{t} {c:.1f}" for t, c in
+                       sorted(analytic.chosen_types.items(), key=lambda kv: -kv[1]))
+    lines.append(f"prunes per type (sim analytic, mean per cycle): {chosen or 'none'}")
+    return "\n".join(lines)

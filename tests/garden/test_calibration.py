@@ -1,0 +1,65 @@
+"""The calibration machinery: parameter mapping, the optimiser, the shipped calibrated set."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from edge.garden.calibration import (
+    TABLE_II_1L,
+    apply,
+    current_values,
+    free_parameters,
+    loss_1l,
+    protocol_scenarios,
+    sep_cma_es,
+)
+from edge.garden.types import load_parameter_set
+
+
+def test_free_parameters_round_trip_through_a_parameter_set():
+    base = load_parameter_set("research")
+    space = free_parameters(base)
+    assert len(space) == 43
+    values = [p.to_value(0.3) for p in space]
+    fitted = apply(base, space, values, name="x")
+    assert current_values(fitted, space) == pytest.approx(values)
+    assert fitted.name == "x" and fitted.types["kale"].max_radius_cm[1] == 7  # spread kept
+    for p in space:
+        assert p.to_unit(p.to_value(0.7)) == pytest.approx(0.7)
+
+
+def test_sep_cma_es_finds_the_minimum_of_a_shifted_quadratic():
+    target = np.linspace(0.2, 0.8, 8)
+
+    def batch(xs):
+        return [float(((x - target) ** 2 * np.arange(1, 9)).sum()) for x in xs]
+
+    x, f, evals, history = sep_cma_es(batch, np.full(8, 0.5), 0.2, 120,
+                                      np.random.default_rng(0))
+    assert f < 1e-6 and np.allclose(x, target, atol=1e-3)
+    assert evals == 120 * (4 + int(3 * np.log(8)))
+    assert all(b <= a for a, b in itertools.pairwise(history))
+
+
+def test_scenarios_are_the_protocol():
+    scen = protocol_scenarios(3, seed=5)
+    assert scen[0][0].name == "paper-20" and [s for _, s in scen] == [5, 6, 7]
+    for placement, _ in scen:
+        assert len(placement.plants) == 20 and len(placement.type_names) == 10
+
+
+def test_loss_is_zero_at_the_target():
+    from edge.garden.calibration import CycleSummary
+
+    exact = CycleSummary(dict(TABLE_II_1L), 0.856, 0.924, 0, 0, {})
+    assert loss_1l(exact) == 0.0
+    off = CycleSummary({**TABLE_II_1L, "kale": 0.258}, 0.856, 0.924, 0, 0, {})
+    assert loss_1l(off) == pytest.approx(0.01)
+
+
+def test_shipped_calibrated_set_records_its_fit():
+    params = load_parameter_set("calibrated")
+    assert params.fit is not None and params.fit["method"].startswith("separable CMA-ES")
+    assert "Table II" in params.provenance
+    assert set(params.fit["achieved"]) >= set(TABLE_II_1L)

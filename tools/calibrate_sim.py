@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""Calibrate the growth simulator to the real garden (seed paper, Table II).
+
+Fits per-type growth constant, maximum radius, germination and maturation (means) and the
+water model's constants so that a no-pruning cycle of the paper's protocol reproduces Table
+II's 1L column, averaged over several seeds and seed placements; then validates on held-out
+seeds and placements with the analytic policy against the 1R column. Writes the result as
+the named parameter set `calibrated` with the fit's provenance.
+
+    python tools/calibrate_sim.py --generations 60 --workers 2
+    python tools/calibrate_sim.py --validate-only           # the table for the shipped set
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import sys
+import time
+from pathlib import Path
+
+from edge.garden.calibration import (
+    TABLE_II_1L,
+    TABLE_II_1L_TOTALS,
+    apply,
+    comparison_table,
+    evaluate,
+    fit,
+    free_parameters,
+    protocol_scenarios,
+)
+from edge.garden.policy import AnalyticPolicy
+from edge.garden.types import DATA, load_parameter_set, parameter_set_json
+
+
+def validate(params_name: str, scenarios: int, seed: int) -> str:
+    params = load_parameter_set(params_name)
+    held_out = protocol_scenarios(scenarios, seed=seed)
+    none = evaluate(params, held_out)
+    analytic = evaluate(params, held_out, AnalyticPolicy())
+    return comparison_table(none, analytic)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--base", default="research", help="parameter set supplying fixed values")
+    ap.add_argument("--start", default="research", help="parameter set to start the search from")
+    ap.add_argument("--generations", type=int, default=60)
+    ap.add_argument("--popsize", type=int, default=None)
+    ap.add_argument("--sigma", type=float, default=0.2, help="initial step size (unit box)")
+    ap.add_argument("--scenarios", type=int, default=3, help="seeds x placements per evaluation")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
+    ap.add_argument("--validate-only", action="store_true")
+    ap.add_argument("--validation-scenarios", type=int, default=6)
+    args = ap.parse_args()
+
+    if not args.validate_only:
+        base, start = load_parameter_set(args.base), load_parameter_set(args.start)
+        scenarios = protocol_scenarios(args.scenarios, seed=args.seed)
+        t0 = time.perf_counter()
+
+        def progress(gen: int, best: float, sigma: float) -> None:
+            print(f"generation {gen:3d}/{args.generations}: best loss {best:.5f},"
+                  f" step {sigma:.3f}, {time.perf_counter() - t0:5.0f} s", file=sys.stderr,
+                  flush=True)
+
+        result = fit(base, start, scenarios, args.generations, seed=args.seed,
+                     workers=args.workers, popsize=args.popsize, sigma0=args.sigma,
+                     progress=progress)
+        space = free_parameters(base)
+        fitted = apply(base, space, result.values)
+        achieved = evaluate(fitted, scenarios)
+        provenance = (
+            "Fitted by tools/calibrate_sim.py to the seed paper's Table II, cycle 1L (no"
+            " pruning, day 60): per-type normalised coverage, diversity 0.856 and coverage"
+            f" 0.924, averaged over {len(scenarios)} cycles (the paper-20 placement and random"
+            " placements of its protocol: two plants of each of ten types on 1.5 x 1.5 m,"
+            " 200 mL per plant each morning). Separable CMA-ES over per-type c1, max radius,"
+            " germination and maturation means and the water model's soil depth, irrigation"
+            f" radius and evaporation, starting from the {start.name!r} set; fixed values from"
+            f" the {base.name!r} set."
+        )
+        final = apply(base, space, result.values, name="calibrated", provenance=provenance)
+        fit_doc = {
+            "method": "separable CMA-ES (numpy)",
+            "generations": args.generations,
+            "evaluations": result.evaluations,
+            "scenarios": [{"placement": p.name, "seed": s} for p, s in scenarios],
+            "seed": args.seed,
+            "loss": round(result.loss, 6),
+            "loss_history": [round(v, 6) for v in result.history],
+            "target_1L": {**TABLE_II_1L, **TABLE_II_1L_TOTALS},
+            "achieved": {**{k: round(v, 4) for k, v in achieved.normalised.items()},
+                         "diversity": round(achieved.diversity, 4),
+                         "coverage": round(achieved.coverage, 4)},
+            "free_parameters": [{"name": p.name, "low": p.low, "high": p.high,
+                                 "value": round(v, 5)}
+                                for p, v in zip(space, result.values, strict=True)],
+            "fitted_on": dt.date.today().isoformat(),
+            "seconds": round(time.perf_counter() - t0, 1),
+        }
+        final = final.model_copy(update={"fit": fit_doc})
+        args.out.write_text(parameter_set_json(final))
+        print(f"wrote {args.out} (loss {result.loss:.5f} after {result.evaluations} evaluations)")
+        print(f"{'type':<15}{'target v_i':>11}{'fit v_i':>9}{'error':>8}")
+        for n, v in TABLE_II_1L.items():
+            print(f"{n:<15}{v:>11.3f}{achieved.normalised[n]:>9.3f}"
+                  f"{achieved.normalised[n] - v:>+8.3f}")
+        print(f"{'diversity':<15}{0.856:>11.3f}{achieved.diversity:>9.3f}")
+        print(f"{'coverage':<15}{0.924:>11.3f}{achieved.coverage:>9.3f}")
+
+    print("\nvalidation on held-out seeds and placements"
+          f" ({args.validation_scenarios} cycles each):")
+    name = str(args.out) if not args.validate_only or args.out.exists() else "calibrated"
+    print(validate(name, args.validation_scenarios, seed=1000 + args.seed))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
