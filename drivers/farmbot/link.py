@@ -142,8 +142,8 @@ class LinkConfig:
                 raise ValueError(f"home_at_start: not an axis: {axis!r}")
         if self.time_scale <= 0:
             raise ValueError("time_scale must be > 0")
-        for key in self.parameters:
-            P.param_id(key)
+        normalized = {P.param_id(key): int(value) for key, value in self.parameters.items()}
+        object.__setattr__(self, "parameters", normalized)  # ids, whatever the keys were
 
 
 @dataclass
@@ -347,6 +347,8 @@ class FarmbotLink:
 
         The e-stop stays in force (and is sent again after a reconnect or reset) until
         unlock(). Raises LinkLost when no port is open: the `E` could not be delivered now.
+        Call it in the link's event loop; from another thread, through
+        `loop.call_soon_threadsafe(link.emergency_stop)`.
         """
         self._estop_latched = True
         self._estop_generation += 1
@@ -578,13 +580,13 @@ class FarmbotLink:
             if not self._write_raw(tagged.to_bytes(), line):
                 raise LinkLost(f"{self._path} is not connected")
             while True:
+                if tx.future.done():  # also when it completed just as the deadline passed
+                    return tx.future.result()
                 remaining = tx.deadline - loop.time()
                 if remaining <= 0:
                     raise _NoReply(tx)
-                try:
-                    return await asyncio.wait_for(asyncio.shield(tx.future), remaining)
-                except TimeoutError:
-                    continue
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(asyncio.shield(tx.future), remaining)
         finally:
             if self._tx is tx:
                 self._tx = None

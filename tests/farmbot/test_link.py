@@ -229,6 +229,13 @@ def test_port_urls() -> None:
         LinkConfig("/dev/ttyACM0", home_at_start=("w",))
 
 
+def test_config_parameters_by_name_become_ids() -> None:
+    config = LinkConfig("/dev/ttyACM0", parameters={"MOVEMENT_MAX_SPD_X": 800, 101: 1})
+    assert config.parameters == {71: 800, 101: 1}
+    with pytest.raises(KeyError):
+        LinkConfig("/dev/ttyACM0", parameters={"NO_SUCH": 1})
+
+
 def test_a_plain_serial_terminal_talks_to_the_emulator() -> None:
     with EmulatorThread(FirmwareEmulator(time_scale=TIME_SCALE)) as board:
         for _ in range(500):
