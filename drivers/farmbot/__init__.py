@@ -15,6 +15,7 @@ from drivers.farmbot.emulator import FirmwareEmulator, Geometry
 from drivers.farmbot.errors import (
     AxisStalled,
     CommandFailed,
+    EchoMismatch,
     EmergencyStopped,
     FarmbotError,
     FirmwareReset,
@@ -40,6 +41,7 @@ __all__ = [
     "AxisStalled",
     "Command",
     "CommandFailed",
+    "EchoMismatch",
     "EmergencyStopped",
     "EmulatorThread",
     "FarmbotError",

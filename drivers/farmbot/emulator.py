@@ -22,8 +22,8 @@ What it reproduces (byte for byte where the protocol reference gives the format)
 - pins (`pins.PinBank`): writes, reads, modes, servos on 4, 5, 6 and 11, the pin guard;
 - a physical carriage per axis (hard stops at 0 and the axis length, jams on demand), so a
   reset loses the position and homing finds the real home again;
-- faults on demand (`faults`): drop or garble a reply, reset in the middle of a move,
-  stall an axis, time out, stop answering.
+- faults on demand (`faults`): drop or garble a reply, corrupt a command on its way in,
+  reset in the middle of a move, stall an axis, time out, stop answering.
 
 Time: firmware durations (a move's profile, the 5 s heartbeat, timeouts, pauses) pass
 `time_scale` times faster than real time, so tests run moves in milliseconds.
@@ -182,6 +182,7 @@ class Faults:
         self.reset_at_fraction: float | None = None
         self.jams_mm: dict[int, list[float]] = {}
         self.timeout_axes: set[int] = set()
+        self.corruptions: list[tuple[str, str]] = []
         self.answering = True
 
     def drop_reply(self, code: int = R_DONE, count: int = 1) -> None:
@@ -216,6 +217,10 @@ class Faults:
         """The next move of `axis` does not step (a hung driver): `R71`-73, then `R03 V2`."""
         self.timeout_axes.add(P.AXIS_INDEX[axis])
 
+    def corrupt_input(self, old: str, new: str) -> None:
+        """Line noise towards the board: the next line holding `old` is read with `new`."""
+        self.corruptions.append((old, new))
+
     def stop_answering(self) -> None:
         """The board hangs: input is ignored and nothing is sent until resume_answering()."""
         self.answering = False
@@ -231,6 +236,7 @@ class Faults:
         self.reset_at_fraction = None
         self.jams_mm.clear()
         self.timeout_axes.clear()
+        self.corruptions.clear()
         self.answering = True
 
     def _take(self, rules: list[tuple[int | None, int]] | list[tuple[int, int]], code: int) -> bool:
@@ -545,6 +551,11 @@ class FirmwareEmulator:
                 await self._home(index, q=0)
 
     def _take_line(self, line: str) -> None:
+        for n, (old, new) in enumerate(self.faults.corruptions):
+            if old in line:
+                line = line.replace(old, new, 1)
+                del self.faults.corruptions[n]
+                break
         self._pending = line
         self._line_ready.set()
 

@@ -16,6 +16,7 @@ Hierarchy::
         FirmwareUnresponsive   the firmware answers nothing, not even a probe
       ReplyLost                a command's final reply never came and could not be recovered
         MoveUnconfirmed        a move's reply was lost and the position does not confirm it
+      EchoMismatch             the firmware read another line than the one sent (R08)
       UnsupportedFirmware      the version report is not one this driver speaks
       LimitError               a target outside the gantry's soft limits (nothing was sent)
       PositionUnknown          a move while the position is not established (home first)
@@ -112,6 +113,18 @@ class MoveUnconfirmed(ReplyLost):
         super().__init__(message)
         self.target_mm = target_mm
         self.position_mm = position_mm
+
+
+class EchoMismatch(FarmbotError):
+    """The firmware's echo (R08) differs from the line sent: it executed something else.
+
+    For a motion command the link has already sent `E`. `sent` and `echoed` are the lines.
+    """
+
+    def __init__(self, message: str, *, sent: str, echoed: str) -> None:
+        super().__init__(message)
+        self.sent = sent
+        self.echoed = echoed
 
 
 class UnsupportedFirmware(FarmbotError):

@@ -21,7 +21,9 @@ Commands: exactly one in flight, tagged with a rolling `Q` (1..999); the `R08` e
 checked; the reply timeout of a move follows from its length and the configured speeds
 (and is extended while the firmware reports `R04` busy). `R03` codes raise typed errors
 (errors.py). When a reply is lost, a move is never sent again: the position is queried
-and decides; reads and idempotent writes are sent once more after a probe.
+and decides; reads and idempotent writes are sent once more after a probe. An echo that
+differs from the line sent fails the command (EchoMismatch); for a motion command the
+link sends `E` at once, since the firmware may be moving somewhere else.
 
 `emergency_stop()` writes `E` at once, bypassing the queue, from any state.
 Every line in and out is logged at DEBUG on the logger "drivers.farmbot.trace".
@@ -75,6 +77,7 @@ from drivers.farmbot.codec import (
 )
 from drivers.farmbot.errors import (
     AXES,
+    EchoMismatch,
     EmergencyStopped,
     FarmbotError,
     FirmwareReset,
@@ -94,6 +97,7 @@ T = TypeVar("T")
 log = logging.getLogger(__name__)
 trace = logging.getLogger("drivers.farmbot.trace")
 
+MOTION_CODES = frozenset({"G00", "G28", "F11", "F12", "F13", "F14", "F15", "F16"})
 BANNER_FIRST = "Serial connection started"
 BANNER_LAST = "ARDUINO STARTUP COMPLETE"
 ESTOP_ALLOWED = frozenset({"F09", "F20", "F21", "F22", "F81", "F82", "F83"})
@@ -186,6 +190,7 @@ class _Transaction:
     reports: list[Report] = field(default_factory=list)
     started: bool = False
     echo: str | None = None
+    echo_error: EchoMismatch | None = None
     timeout_axis: str | None = None
 
 
@@ -383,9 +388,10 @@ class FarmbotLink:
     # -- commands ----------------------------------------------------------------------------
 
     async def _query(self, command: Command, pick: Callable[[list[Report]], T]) -> T:
-        """Run a read command and pick its data; once more if the data line was lost."""
+        """Run a read command and pick its data; once more if only the data line was lost."""
+        reports = await self._run(command, kind="query")
         try:
-            return pick(await self._run(command, kind="query"))
+            return pick(reports)
         except ReplyLost as exc:
             log.warning("%s: %s; asking again", command.code, exc)
             return pick(await self._run(command, kind="query"))
@@ -581,12 +587,14 @@ class FarmbotLink:
                 raise LinkLost(f"{self._path} is not connected")
             while True:
                 if tx.future.done():  # also when it completed just as the deadline passed
+                    if tx.echo_error is not None and not isinstance(tx.future.exception(),
+                                                                    LinkLost):
+                        raise tx.echo_error
                     return tx.future.result()
                 remaining = tx.deadline - loop.time()
                 if remaining <= 0:
                     raise _NoReply(tx)
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(asyncio.shield(tx.future), remaining)
+                await asyncio.wait([tx.future], timeout=remaining)  # neither raises nor cancels
         finally:
             if self._tx is tx:
                 self._tx = None
@@ -653,8 +661,10 @@ class FarmbotLink:
             await self._exchange(Command("F83"), self.config.command_timeout_s)
         except _NoReply:
             return False
+        except LinkLost:
+            raise  # a reset or a lost port during the probe is not an answer
         except FarmbotError:
-            return True
+            return True  # it answered, if only with an error
         return True
 
     def _position_in(self, reports: list[Report]) -> Position:
@@ -775,9 +785,8 @@ class FarmbotLink:
         tx = self._tx
         if tx is not None and code == R_ECHO:
             tx.echo = report.text
-            if report.text != tx.line:
-                self.stats.echo_mismatches += 1
-                log.warning("echo mismatch: sent %r, the firmware read %r", tx.line, report.text)
+            if report.text != tx.line and tx.echo_error is None:
+                self._echo_mismatch(tx, report.text or "")
             return
         if tx is not None and report.q == tx.q:
             self._tx_report(tx, report)
@@ -791,6 +800,20 @@ class FarmbotLink:
             self._firmware_estopped()
         elif code == R_NOT_CONFIGURED and self._configured:
             self._firmware_reset("R88: the firmware lost its configuration")
+
+    def _echo_mismatch(self, tx: _Transaction, echoed: str) -> None:
+        """The firmware read another line than the one sent: stop it if it may move."""
+        self.stats.echo_mismatches += 1
+        motion = tx.line.split(" ", 1)[0] in MOTION_CODES or echoed[:3] in MOTION_CODES
+        message = f"the firmware read {echoed!r} instead of {tx.line!r}"
+        if motion:
+            log.error("%s: emergency stop", message)
+            with contextlib.suppress(LinkLost):
+                self.emergency_stop()
+            message += " (e-stopped)"
+        else:
+            log.error(message)
+        tx.echo_error = EchoMismatch(message, sent=tx.line, echoed=echoed)
 
     def _tx_report(self, tx: _Transaction, report: Report) -> None:
         tx.reports.append(report)

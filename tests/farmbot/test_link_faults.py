@@ -11,6 +11,7 @@ from drivers.farmbot import params as P
 from drivers.farmbot.codec import R_DONE, R_ERROR, R_POSITION, Position
 from drivers.farmbot.errors import (
     AxisStalled,
+    EchoMismatch,
     FirmwareReset,
     FirmwareTimeout,
     FirmwareUnresponsive,
@@ -90,6 +91,30 @@ async def test_garbled_lines_are_logged_and_skipped(
     assert await link.read_version()
     assert link.state is LinkState.READY
     assert link.stats.garbled_lines >= 4
+
+
+async def test_a_move_the_firmware_misread_is_e_stopped_at_once(bench: Bench) -> None:
+    link = await bench.link()
+    gantry = Gantry(link, LIMITS)
+    bench.emulator.faults.corrupt_input("X50 ", "X500 ")  # noise on the way to the board
+    with pytest.raises(EchoMismatch) as info:
+        await gantry.move_to(50, 0, 0)
+    assert info.value.echoed.startswith("G00 X500 Y0 Z0 Q")
+    assert link.state is LinkState.ESTOPPED
+    assert bench.emulator.estopped
+    assert bench.emulator.physical_position_mm[0] < 500
+    assert link.stats.echo_mismatches == 1
+
+
+async def test_a_query_the_firmware_misread_fails_and_is_not_repeated(bench: Bench) -> None:
+    link = await bench.link(home_at_start=())
+    bench.emulator.faults.corrupt_input("P71 ", "P72 ")
+    mark = len(bench.emulator.received)
+    with pytest.raises(EchoMismatch):
+        await link.read_param(71)
+    assert _codes(bench.received_since(mark)) == ["F21"]
+    assert link.state is LinkState.READY
+    assert await link.read_param(71) == 400
 
 
 async def test_reset_mid_move_reconfigures_and_the_position_is_unknown(bench: Bench) -> None:
