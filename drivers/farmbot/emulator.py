@@ -25,6 +25,15 @@ What it reproduces (byte for byte where the protocol reference gives the format)
 - faults on demand (`faults`): drop or garble a reply, corrupt a command on its way in,
   reset in the middle of a move, stall an axis, time out, stop answering.
 
+Inferences (behaviour the reference does not give; chosen to be plausible and consistent):
+`R09 Q<q>` carries the tag; unknown parameter ids and pins get `R03 V14`; `@` gives `R86`
+then `R03 V5`; clamp reports read `R15 X<mm>`; `R61` lines for the pins in parameters 198 /
+199 follow `R81` in the heartbeat; the Z2 speed parameters apply to Z moves going up; a
+still X or Y axis reports `R05 4` once and a still Z nothing (as in the transcript); R04 /
+R82 come every 0.42 firmware s (the firmware counts loop passes); only stalls are retried;
+a stall is noticed after missed-steps-max + 1 steps past the obstacle (no decay); `E`
+also ends an `F44` wait; the pin guard acts silently; input during boot is lost.
+
 Time: firmware durations (a move's profile, the 5 s heartbeat, timeouts, pauses) pass
 `time_scale` times faster than real time, so tests run moves in milliseconds.
 Coordinates: firmware coordinates in mm; z is 0 at the top (home) and negative below.

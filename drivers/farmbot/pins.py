@@ -23,7 +23,7 @@ from __future__ import annotations
 import enum
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
 
@@ -88,15 +88,19 @@ class _Pin:
     written: bool = False
 
 
-@dataclass
 class PinBank:
-    """The pins of one emulated board, with write hooks, servo hooks and input sources."""
+    """The pins of one emulated board, with write hooks, servo hooks and input sources.
 
-    _pins: list[_Pin] = field(default_factory=lambda: [_Pin() for _ in range(PIN_COUNT)])
-    _write_hooks: dict[int | None, list[WriteHook]] = field(default_factory=dict)
-    _servo_hooks: dict[int | None, list[ServoHook]] = field(default_factory=dict)
-    _sources: dict[int, VoltsSource] = field(default_factory=dict)
-    _servos: dict[int, int] = field(default_factory=dict)
+    The hook methods and the state readers are for the twin and for tests; the methods
+    under "firmware side" are what the emulator calls when it runs a command.
+    """
+
+    def __init__(self) -> None:
+        self._pins = [_Pin() for _ in range(PIN_COUNT)]
+        self._write_hooks: dict[int | None, list[WriteHook]] = {}
+        self._servo_hooks: dict[int | None, list[ServoHook]] = {}
+        self._sources: dict[int, VoltsSource] = {}
+        self._servos: dict[int, int] = {}
 
     # -- hooks -------------------------------------------------------------------------------
 
