@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
+import termios
 import time
 
 import pytest
@@ -177,6 +178,17 @@ async def test_the_port_is_opened_exclusively(bench: Bench) -> None:
         await other.start(timeout_s=0.5)
     assert "exclusive" in str(other.last_error).lower()
     await other.close()
+
+
+async def test_the_port_opens_with_dtr_low_and_keeps_it_on_close(bench: Bench) -> None:
+    link = FarmbotLink(bench.config())
+    port = await asyncio.get_running_loop().run_in_executor(None, link._open_serial)
+    try:
+        assert port.dtr is False and port.rts is False  # an Arduino resets on DTR
+        assert port.exclusive is True
+        assert termios.tcgetattr(port.fileno())[2] & termios.HUPCL == 0
+    finally:
+        port.close()
 
 
 async def test_an_unsupported_firmware_is_a_fault() -> None:
