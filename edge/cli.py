@@ -15,6 +15,7 @@ from edge.errors import UserError
 REGISTRARS: tuple[str, ...] = (
     "edge.garden.cli",
     "drivers.farmbot.cli",
+    "drivers.tools.cli",
 )
 
 

@@ -1,0 +1,233 @@
+"""The parts: rotary pruner motor, shears on their gimbal, water nozzle.
+
+Each part is built on the small interfaces of `outputs` and knows its safe state:
+motor off; shears open, closer stopped, tilted horizontal; valve closed.
+
+The valve can never stay open longer than `NozzleConfig.valve_max_open_s`, even when the
+controller hangs or dies: on a firmware pin the firmware's own pin guard (parameters
+201-223: pin, timeout s, active state) closes it, and the parameters from
+`Nozzle.firmware_parameters()` belong in the link's configuration so they are uploaded
+after every firmware reset; on a GPIO pin a timer thread (not the event loop) closes it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import threading
+from dataclasses import dataclass
+
+from drivers.farmbot import params as P
+from drivers.farmbot.gantry import Gantry
+from drivers.tools.config import NozzleConfig, RotaryConfig, ShearsConfig
+from drivers.tools.errors import ToolConfigError, ToolError
+from drivers.tools.geometry import servo_angle_for_cut
+from drivers.tools.outputs import (
+    AngleServo,
+    FirmwareSwitch,
+    GpioSwitch,
+    SpeedServo,
+    Switch,
+)
+
+log = logging.getLogger(__name__)
+
+
+class RotaryPruner:
+    """The rotary pruners' motor relay (both variants draw power through the same relay)."""
+
+    def __init__(self, motor: Switch, config: RotaryConfig) -> None:
+        self.motor = motor
+        self.config = config
+
+    @property
+    def running(self) -> bool:
+        """Whether the motor was last switched on."""
+        return self.motor.is_on
+
+    async def spin(self, on: bool) -> None:
+        """Motor on (True) or off (False)."""
+        await self.motor.set(on)
+
+    async def make_safe(self) -> None:
+        """Motor off."""
+        await self.motor.set(False)
+
+
+class Shears:
+    """The pruning shears: tilt servo, cut-angle servo and continuous closing servo.
+
+    `stowed` is True only once the tilt servo was commanded to its stowed (horizontal)
+    angle and the closer is stopped; until then (e.g. at start, or after an e-stop detached
+    the servos) the shears count as possibly vertical and x/y travel is refused.
+    """
+
+    def __init__(self, tilt: AngleServo, angle: AngleServo, closer: SpeedServo,
+                 config: ShearsConfig) -> None:
+        self.tilt = tilt
+        self.angle = angle
+        self.closer = closer
+        self.config = config
+
+    @property
+    def stowed(self) -> bool:
+        """Tilted horizontal and not closing."""
+        tilt = self.tilt.angle_deg
+        return (tilt is not None and math.isclose(tilt, self.config.tilt_stowed_deg)
+                and self.closer.speed == 0)
+
+    async def orient(self, cut_angle_deg: float) -> float:
+        """Turn the blades' line to `cut_angle_deg` (0-180 in the x-y plane); the servo's deg."""
+        servo_deg = servo_angle_for_cut(cut_angle_deg, self.config.angle_zero_deg,
+                                        self.config.angle_scale)
+        await self.angle.set_angle(servo_deg)
+        await asyncio.sleep(self.config.settle_s)
+        return servo_deg
+
+    async def tilt_to_cut(self) -> None:
+        """Swing the shears vertical."""
+        await self.tilt.set_angle(self.config.tilt_cutting_deg)
+        await asyncio.sleep(self.config.settle_s)
+
+    async def close_and_reopen(self) -> tuple[float, float]:
+        """Wind the cable for close_s, unwind for reopen_s, stop; (close_s, reopen_s)."""
+        try:
+            await self.closer.set_speed(self.config.close_speed)
+            await asyncio.sleep(self.config.close_s)
+            await self.closer.set_speed(-self.config.close_speed)
+            await asyncio.sleep(self.config.reopen_s)
+        finally:
+            await self.closer.stop()
+        return self.config.close_s, self.config.reopen_s
+
+    async def stow(self) -> None:
+        """Closer stopped, tilt horizontal, cut angle at its stowed angle."""
+        await self.closer.stop()
+        await self.tilt.set_angle(self.config.tilt_stowed_deg)
+        await self.angle.set_angle(self.config.angle_stowed_deg)
+
+
+@dataclass(frozen=True)
+class Dose:
+    """Water given: `dose_ml` through a valve open for `open_s`."""
+
+    dose_ml: float
+    open_s: float
+
+
+class Nozzle:
+    """The water valve with its flow calibration and its open-time limit."""
+
+    def __init__(self, valve: Switch, config: NozzleConfig) -> None:
+        self.valve = valve
+        self.config = config
+        self._timer: threading.Timer | None = None
+        self._lock = threading.Lock()
+        self.guard_trips = 0  # how often the GPIO timer had to close the valve
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the valve was last opened (and not closed since)."""
+        return self.valve.is_on
+
+    def firmware_parameters(self) -> dict[int, int]:
+        """The pin guard parameters for a valve on a firmware pin (empty on a GPIO pin).
+
+        Whole seconds, rounded down, so the guard never allows more than valve_max_open_s.
+        """
+        if not isinstance(self.valve, FirmwareSwitch):
+            return {}
+        base = P.PIN_GUARD_BASES[self.config.pin_guard - 1]
+        return {
+            base: self.valve.pin,
+            base + 1: max(1, math.floor(self.config.valve_max_open_s)),
+            base + 2: 1 if self.valve.active_high else 0,
+        }
+
+    async def prepare(self, gantry: Gantry | None) -> None:
+        """Close the valve; on a firmware pin, (re)write and check the pin guard parameters."""
+        await self.close()
+        guard = self.firmware_parameters()
+        if guard and gantry is not None:
+            for pid, value in guard.items():
+                if gantry.link.parameters.get(pid) != value:
+                    await gantry.link.write_param(pid, value)
+            for pid, value in guard.items():
+                if (got := await gantry.link.read_param(pid)) != value:
+                    raise ToolError(f"pin guard parameter {pid} reads {got}, not {value}: "
+                                    f"the valve would not be closed by the firmware")
+
+    def open_time_s(self, dose_ml: float) -> float:
+        """Seconds the valve stays open for `dose_ml`; ToolConfigError beyond the limit."""
+        if not (math.isfinite(dose_ml) and dose_ml > 0):
+            raise ToolConfigError(f"dose {dose_ml!r} mL must be a positive number")
+        open_s = dose_ml / self.config.flow_ml_per_s
+        if open_s > self.config.valve_max_open_s:
+            raise ToolConfigError(
+                f"dose {dose_ml:g} mL needs the valve open {open_s:.1f} s at "
+                f"{self.config.flow_ml_per_s:.1f} mL/s, more than valve_max_open_s "
+                f"{self.config.valve_max_open_s:g} s"
+            )
+        return open_s
+
+    async def open(self) -> None:
+        """Open the valve (a GPIO valve gets its limit timer first)."""
+        if isinstance(self.valve, GpioSwitch):
+            self._arm_timer()
+        try:
+            await self.valve.set(True)
+        except BaseException:
+            await self.close()
+            raise
+
+    async def close(self) -> None:
+        """Close the valve and disarm the timer."""
+        self._disarm_timer()
+        await self.valve.set(False)
+
+    async def dose(self, dose_ml: float) -> Dose:
+        """Give `dose_ml` mL: open, wait dose / flow seconds, close (also on an error)."""
+        open_s = self.open_time_s(dose_ml)
+        await self.open()
+        try:
+            await asyncio.sleep(open_s)
+        finally:
+            await asyncio.shield(self.close())
+        return Dose(dose_ml, open_s)
+
+    async def make_safe(self) -> None:
+        """Valve closed."""
+        await self.close()
+
+    def force_safe_now(self) -> None:
+        """Close a GPIO valve synchronously (a firmware valve relies on e-stop / pin guard)."""
+        self._disarm_timer()
+        self.valve.force_safe_now()
+
+    def _arm_timer(self) -> None:
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+            timer = threading.Timer(self.config.valve_max_open_s, self._expired)
+            timer.daemon = True
+            timer.name = f"{self.valve.name}-limit"
+            self._timer = timer
+            timer.start()
+
+    def _disarm_timer(self) -> None:
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
+    def _expired(self) -> None:
+        with self._lock:
+            self._timer = None
+        assert isinstance(self.valve, GpioSwitch)
+        if self.valve.closed:
+            return
+        self.valve.write_now(False)
+        self.guard_trips += 1
+        log.critical("%s open longer than %.1f s: closed by its limit timer",
+                     self.valve.name, self.config.valve_max_open_s)

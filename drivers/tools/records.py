@@ -1,0 +1,123 @@
+"""Structured records of the tool sequences: every step with its timing and details.
+
+A record is plain data (frozen dataclasses, `to_dict()` for JSON): what the application
+stores and reports, and what `polyprune hw ...` prints. Times are seconds from the start
+of the sequence (monotonic clock); `started_at` is the wall-clock start (UTC, ISO 8601).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import logging
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Outcome = Literal["done", "failed", "cancelled", "estopped"]
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One step: `name`, start and duration (s), `ok`, details (units in the keys)."""
+
+    name: str
+    started_s: float
+    duration_s: float
+    ok: bool
+    detail: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class PruneRecord:
+    """One prune: inputs, what was measured and chosen, every step, the outcome."""
+
+    tool: str
+    variant: str | None
+    half: str
+    plant_center_cm: tuple[float, float]
+    point_cm: tuple[float, float]
+    point_mm: tuple[float, float]
+    started_at: str
+    duration_s: float
+    outcome: Outcome
+    steps: tuple[StepRecord, ...]
+    depth_cm: float | None = None
+    depth_raw: float | None = None
+    cut_angle_deg: float | None = None
+    servo_angle_deg: float | None = None
+    orthogonality_deg: float | None = None
+    z_cut_mm: float | None = None
+    clamped_at_soil: bool = False
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as JSON-ready data."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class PlantDose:
+    """Water given to one plant."""
+
+    plant: str
+    center_cm: tuple[float, float]
+    dose_ml: float
+    open_s: float
+
+
+@dataclass(frozen=True)
+class IrrigationRecord:
+    """One irrigation round: the visiting order, the doses, every step, the outcome."""
+
+    half: str
+    order: tuple[str, ...]
+    doses: tuple[PlantDose, ...]
+    total_ml: float
+    path_mm: float
+    started_at: str
+    duration_s: float
+    outcome: Outcome
+    steps: tuple[StepRecord, ...]
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as JSON-ready data."""
+        return dataclasses.asdict(self)
+
+
+class StepLog:
+    """Collects StepRecords and logs each step on `logger` as it ends."""
+
+    def __init__(self, logger: logging.Logger, what: str) -> None:
+        self.logger = logger
+        self.what = what
+        self.t0 = time.monotonic()
+        self.started_at = datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
+        self.steps: list[StepRecord] = []
+        self.current: str | None = None
+
+    def elapsed_s(self) -> float:
+        """Seconds since the sequence started."""
+        return time.monotonic() - self.t0
+
+    @contextlib.asynccontextmanager
+    async def step(self, name: str, **detail: Any) -> AsyncIterator[dict[str, Any]]:
+        """Time the block as step `name`; the yielded dict takes details to record."""
+        start = self.elapsed_s()
+        self.current = name
+        try:
+            yield detail
+        except BaseException as exc:
+            self.steps.append(StepRecord(name, start, self.elapsed_s() - start, False,
+                                         detail, f"{type(exc).__name__}: {exc}"))
+            self.logger.warning("%s: step %s failed after %.2f s: %s", self.what, name,
+                                self.elapsed_s() - start, exc)
+            raise
+        self.steps.append(StepRecord(name, start, self.elapsed_s() - start, True, detail))
+        self.current = None
+        self.logger.info("%s: %s %s (%.2f s)", self.what, name, detail or "",
+                         self.elapsed_s() - start)
