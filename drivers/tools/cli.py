@@ -298,7 +298,7 @@ async def _rotary(tools: ToolKit, args: argparse.Namespace) -> dict[str, Any]:
             detail["actions"] = await tools.rack.ensure(variant)
         async with steps.step("motor on", run_s=args.run_s):
             await tools.rotary.spin(True)
-            await asyncio.sleep(args.run_s)
+            await tools.pause(args.run_s)
         async with steps.step("motor off"):
             await tools.rotary.spin(False)
         async with steps.step("return tool", tool=variant):

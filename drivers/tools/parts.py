@@ -16,6 +16,7 @@ import asyncio
 import logging
 import math
 import threading
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
 from drivers.farmbot import params as P
@@ -32,6 +33,7 @@ from drivers.tools.outputs import (
 )
 
 log = logging.getLogger(__name__)
+Sleep = Callable[[float], Awaitable[None]]
 
 
 class RotaryPruner:
@@ -64,11 +66,12 @@ class Shears:
     """
 
     def __init__(self, tilt: AngleServo, angle: AngleServo, closer: SpeedServo,
-                 config: ShearsConfig) -> None:
+                 config: ShearsConfig, *, sleep: Sleep = asyncio.sleep) -> None:
         self.tilt = tilt
         self.angle = angle
         self.closer = closer
         self.config = config
+        self.sleep = sleep  # how the waits are made (the ToolKit's wakes up on an e-stop)
 
     @property
     def stowed(self) -> bool:
@@ -82,21 +85,21 @@ class Shears:
         servo_deg = servo_angle_for_cut(cut_angle_deg, self.config.angle_zero_deg,
                                         self.config.angle_scale)
         await self.angle.set_angle(servo_deg)
-        await asyncio.sleep(self.config.settle_s)
+        await self.sleep(self.config.settle_s)
         return servo_deg
 
     async def tilt_to_cut(self) -> None:
         """Swing the shears vertical."""
         await self.tilt.set_angle(self.config.tilt_cutting_deg)
-        await asyncio.sleep(self.config.settle_s)
+        await self.sleep(self.config.settle_s)
 
     async def close_and_reopen(self) -> tuple[float, float]:
         """Wind the cable for close_s, unwind for reopen_s, stop; (close_s, reopen_s)."""
         try:
             await self.closer.set_speed(self.config.close_speed)
-            await asyncio.sleep(self.config.close_s)
+            await self.sleep(self.config.close_s)
             await self.closer.set_speed(-self.config.close_speed)
-            await asyncio.sleep(self.config.reopen_s)
+            await self.sleep(self.config.reopen_s)
         finally:
             await self.closer.stop()
         return self.config.close_s, self.config.reopen_s
@@ -119,9 +122,11 @@ class Dose:
 class Nozzle:
     """The water valve with its flow calibration and its open-time limit."""
 
-    def __init__(self, valve: Switch, config: NozzleConfig) -> None:
+    def __init__(self, valve: Switch, config: NozzleConfig, *,
+                 sleep: Sleep = asyncio.sleep) -> None:
         self.valve = valve
         self.config = config
+        self.sleep = sleep
         self._timer: threading.Timer | None = None
         self._lock = threading.Lock()
         self.guard_trips = 0  # how often the GPIO timer had to close the valve
@@ -191,7 +196,7 @@ class Nozzle:
         open_s = self.open_time_s(dose_ml)
         await self.open()
         try:
-            await asyncio.sleep(open_s)
+            await self.sleep(open_s)
         finally:
             await asyncio.shield(self.close())
         return Dose(dose_ml, open_s)

@@ -138,13 +138,14 @@ class ToolKit:
             pin_factory = make_pin_factory(config.gpio_factory)
         self.pin_factory = pin_factory
         self._parts: list[Any] = []
+        self._estop = asyncio.Event()  # set by an e-stop: the waits of a sequence end at once
         try:
             self.rotary = RotaryPruner(self._add(build_switch(
                 "rotary motor", config.rotary.motor, gantry=gantry, pin_factory=pin_factory)),
                 config.rotary)
             self.nozzle = Nozzle(self._add(build_switch(
                 "water valve", config.nozzle.valve, gantry=gantry, pin_factory=pin_factory)),
-                config.nozzle)
+                config.nozzle, sleep=self.pause)
             self.shears = Shears(
                 self._add(build_angle_servo("shears tilt", config.shears.tilt, gantry=gantry,
                                             pin_factory=pin_factory)),
@@ -152,7 +153,7 @@ class ToolKit:
                                             pin_factory=pin_factory)),
                 self._add(build_speed_servo("shears closer", config.shears.closer,
                                             gantry=gantry, pin_factory=pin_factory)),
-                config.shears,
+                config.shears, sleep=self.pause,
             )
             self.depth = DepthSensor(self._add(build_analog_input(
                 "depth sensor", config.depth.input, gantry=gantry, pin_factory=pin_factory)),
@@ -217,7 +218,9 @@ class ToolKit:
 
     def emergency_stop(self) -> None:
         """E-stop now: `E` to the firmware (board pins to 0, servos detached, motors off) and
-        every GPIO part safe. Moves and firmware writes fail until gantry.unlock()."""
+        every GPIO part safe; a sequence waiting (spin-up, closing, dosing) stops at once.
+        Moves and firmware writes fail until gantry.unlock()."""
+        self._estop.set()
         try:
             self.gantry.emergency_stop()
         except LinkLost:
@@ -250,7 +253,22 @@ class ToolKit:
     def _on_link_state(self, state: LinkState) -> None:
         if state == LinkState.ESTOPPED:
             log.warning("the link is e-stopped: GPIO parts driven safe")
+            self._estop.set()
             self.force_safe_now()
+
+    async def pause(self, seconds: float) -> None:
+        """Wait `seconds` within a sequence; EmergencyStopped at once on an e-stop."""
+        try:
+            await asyncio.wait_for(self._estop.wait(), seconds)
+        except TimeoutError:
+            return
+        raise EmergencyStopped("e-stop: the sequence stopped", code=1)
+
+    def _start_sequence(self) -> None:
+        """Refuse to start while e-stopped; clear an e-stop that unlock() has lifted."""
+        if self.gantry.link.estop_latched:
+            raise EmergencyStopped("e-stopped: unlock the gantry before a sequence", code=1)
+        self._estop.clear()
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -320,6 +338,7 @@ class ToolKit:
             point_mm = transform.to_gantry_mm(point)
         except (ValueError, TypeError, IndexError) as exc:
             raise ToolConfigError(f"prune: {exc}") from None
+        self._start_sequence()
         steps = StepLog(log, f"prune {tool} at {point} cm")
         found: dict[str, Any] = {}
         variant: str | None = None
@@ -388,7 +407,7 @@ class ToolKit:
         config = self.config.rotary
         async with steps.step("motor on", spin_up_s=config.spin_up_s):
             await self.rotary.spin(True)
-            await asyncio.sleep(config.spin_up_s)
+            await self.pause(config.spin_up_s)
         async with steps.step("lower", z_mm=z_cut_mm):
             await self.motion.move_z(z_cut_mm, config.cut_speed_pct)
         async with steps.step("raise", z_mm=self.motion.z_safe_mm):
@@ -444,6 +463,7 @@ class ToolKit:
         except (ValueError, TypeError, IndexError) as exc:
             raise ToolConfigError(f"irrigate: {exc}") from None
         geometry = self.config.nozzle.geometry
+        self._start_sequence()
         steps = StepLog(log, f"irrigate {len(named)} plants")
         doses: list[PlantDose] = []
         names = list(targets)

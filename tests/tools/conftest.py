@@ -3,8 +3,9 @@ gantry, the emulated rack and depth sensor, and gpiozero's MockFactory with PWM 
 
 from __future__ import annotations
 
+import asyncio
 import re
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -137,3 +138,13 @@ def mock_factory() -> Iterator[MockFactory]:
     yield factory
     factory.reset()
     Device.pin_factory = previous
+
+
+async def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    """Wait until predicate() is true (polling; a TimeoutError after timeout_s)."""
+
+    async def poll() -> None:
+        while not predicate():
+            await asyncio.sleep(0.002)
+
+    await asyncio.wait_for(poll(), timeout_s)
