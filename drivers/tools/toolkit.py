@@ -59,7 +59,7 @@ from drivers.tools.outputs import (
     make_pin_factory,
 )
 from drivers.tools.parts import Nozzle, RotaryPruner, Shears
-from drivers.tools.rack import ToolRack
+from drivers.tools.rack import UNKNOWN, ToolRack
 from drivers.tools.records import IrrigationRecord, Outcome, PlantDose, PruneRecord, StepLog
 
 log = logging.getLogger(__name__)
@@ -139,6 +139,7 @@ class ToolKit:
         self.pin_factory = pin_factory
         self._parts: list[Any] = []
         self._estop = asyncio.Event()  # set by an e-stop: the waits of a sequence end at once
+        self._reprepare = False  # set when the firmware reset or the port came back
         try:
             self.rotary = RotaryPruner(self._add(build_switch(
                 "rotary motor", config.rotary.motor, gantry=gantry, pin_factory=pin_factory)),
@@ -255,6 +256,8 @@ class ToolKit:
             log.warning("the link is e-stopped: GPIO parts driven safe")
             self._estop.set()
             self.force_safe_now()
+        elif state in (LinkState.CONNECTING, LinkState.CONFIGURING):
+            self._reprepare = True  # a reset forgets pin modes and detaches the servos
 
     async def pause(self, seconds: float) -> None:
         """Wait `seconds` within a sequence; EmergencyStopped at once on an e-stop."""
@@ -264,11 +267,18 @@ class ToolKit:
             return
         raise EmergencyStopped("e-stop: the sequence stopped", code=1)
 
-    def _start_sequence(self) -> None:
-        """Refuse to start while e-stopped; clear an e-stop that unlock() has lifted."""
+    async def _start_sequence(self) -> None:
+        """Refuse to start while e-stopped; clear an e-stop that unlock() has lifted; after
+        a firmware reset or reconnect, prepare the pins again."""
         if self.gantry.link.estop_latched:
             raise EmergencyStopped("e-stopped: unlock the gantry before a sequence", code=1)
         self._estop.clear()
+        if self._reprepare:
+            log.warning("the firmware reset or reconnected since the last sequence: "
+                        "preparing the tools again")
+            self._reprepare = False
+            mounted = self.rack.mounted
+            await self.prepare(None if mounted in (None, UNKNOWN) else mounted)
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -338,7 +348,7 @@ class ToolKit:
             point_mm = transform.to_gantry_mm(point)
         except (ValueError, TypeError, IndexError) as exc:
             raise ToolConfigError(f"prune: {exc}") from None
-        self._start_sequence()
+        await self._start_sequence()
         steps = StepLog(log, f"prune {tool} at {point} cm")
         found: dict[str, Any] = {}
         variant: str | None = None
@@ -463,7 +473,7 @@ class ToolKit:
         except (ValueError, TypeError, IndexError) as exc:
             raise ToolConfigError(f"irrigate: {exc}") from None
         geometry = self.config.nozzle.geometry
-        self._start_sequence()
+        await self._start_sequence()
         steps = StepLog(log, f"irrigate {len(named)} plants")
         doses: list[PlantDose] = []
         names = list(targets)

@@ -283,3 +283,21 @@ async def test_the_firmware_pin_guard_closes_a_valve_the_controller_left_open(ri
     await tools.nozzle.open()  # and the controller hangs: nobody closes it
     await wait_until(lambda: rig.emulator.pins.value(VALVE) == 0)
     assert rig.pin_values(VALVE)[-2:] == [(1, "command"), (0, "pin_guard")]
+
+
+async def test_after_a_firmware_reset_the_tools_are_prepared_again(rig: Rig) -> None:
+    from drivers.farmbot.link import LinkState
+
+    tools = await rig.toolkit(mounted=None)
+    rig.emulator.reset()  # pin modes, pin guard and servos are gone
+    await wait_until(lambda: rig.link.state == LinkState.CONFIGURING)
+    await wait_until(lambda: rig.link.state == LinkState.READY and rig.link.position_known)
+    assert rig.emulator.parameters[201] == VALVE  # the link uploaded the pin guard again
+    mark = rig.mark()
+    record = await tools.prune((40.0, 60.0), (50.0, 60.0), "shears")
+    sent = rig.sent_since(mark)
+    assert record.outcome == "done"
+    first_move = next(n for n, line in enumerate(sent) if line.startswith("G00"))
+    before = sent[:first_move]
+    assert "F43 P48 M1" in before and "F43 P8 M1" in before and "F43 P63 M2" in before
+    assert "F61 P6 V0" in before  # stowed again before anything moved
