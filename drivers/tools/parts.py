@@ -26,7 +26,6 @@ from drivers.tools.errors import ToolConfigError, ToolError
 from drivers.tools.geometry import servo_angle_for_cut
 from drivers.tools.outputs import (
     AngleServo,
-    FirmwareSwitch,
     GpioSwitch,
     SpeedServo,
     Switch,
@@ -34,6 +33,21 @@ from drivers.tools.outputs import (
 
 log = logging.getLogger(__name__)
 Sleep = Callable[[float], Awaitable[None]]
+
+
+def pin_guard_parameters(config: NozzleConfig) -> dict[int, int]:
+    """Firmware pin guard parameters (pin, timeout s, active state) for a valve on a
+    firmware pin; empty for a GPIO valve. The timeout is valve_max_open_s in whole seconds,
+    rounded down, so the guard never allows more than the limit."""
+    valve = config.valve
+    if valve.kind != "firmware":
+        return {}
+    base = P.PIN_GUARD_BASES[config.pin_guard - 1]
+    return {
+        base: valve.pin,
+        base + 1: max(1, math.floor(config.valve_max_open_s)),
+        base + 2: 1 if valve.active_high else 0,
+    }
 
 
 class RotaryPruner:
@@ -137,18 +151,8 @@ class Nozzle:
         return self.valve.is_on
 
     def firmware_parameters(self) -> dict[int, int]:
-        """The pin guard parameters for a valve on a firmware pin (empty on a GPIO pin).
-
-        Whole seconds, rounded down, so the guard never allows more than valve_max_open_s.
-        """
-        if not isinstance(self.valve, FirmwareSwitch):
-            return {}
-        base = P.PIN_GUARD_BASES[self.config.pin_guard - 1]
-        return {
-            base: self.valve.pin,
-            base + 1: max(1, math.floor(self.config.valve_max_open_s)),
-            base + 2: 1 if self.valve.active_high else 0,
-        }
+        """The pin guard parameters for this valve (see pin_guard_parameters)."""
+        return pin_guard_parameters(self.config)
 
     async def prepare(self, gantry: Gantry | None) -> None:
         """Close the valve; on a firmware pin, (re)write and check the pin guard parameters."""

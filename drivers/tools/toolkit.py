@@ -58,7 +58,7 @@ from drivers.tools.outputs import (
     build_switch,
     make_pin_factory,
 )
-from drivers.tools.parts import Nozzle, RotaryPruner, Shears
+from drivers.tools.parts import Nozzle, RotaryPruner, Shears, pin_guard_parameters
 from drivers.tools.rack import UNKNOWN, ToolRack
 from drivers.tools.records import IrrigationRecord, Outcome, PlantDose, PruneRecord, StepLog
 
@@ -72,14 +72,7 @@ def firmware_parameters(config: ToolsConfig) -> dict[int, int]:
 
     Merge them into `LinkConfig.parameters`.
     """
-    valve = config.nozzle.valve
-    if valve.kind != "firmware":
-        return {}
-    from drivers.farmbot import params as P
-
-    base = P.PIN_GUARD_BASES[config.nozzle.pin_guard - 1]
-    return {base: valve.pin, base + 1: max(1, math.floor(config.nozzle.valve_max_open_s)),
-            base + 2: 1 if valve.active_high else 0}
+    return pin_guard_parameters(config.nozzle)
 
 
 def short_path(start: Point, points: Sequence[Point]) -> list[int]:

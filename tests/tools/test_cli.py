@@ -4,6 +4,9 @@ and the ToolKit's explicit shutdown path."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -135,3 +138,30 @@ async def test_shutdown_makes_safe_then_closes_gpio_parts(
         await tools.rotary.spin(True)
     await tools.shutdown()  # twice is harmless
     tools.close_now()
+
+
+def test_sigterm_mid_run_turns_the_motor_off_before_exit(fast_toml: Path) -> None:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "edge.cli", "-vv", "hw", "rotary", *EMULATOR,
+         "--config", str(fast_toml), "--run-s", "8"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert process.stderr is not None
+        seen = []
+        for line in process.stderr:
+            seen.append(line)
+            if ">> F41 P48 V1 M0" in line:  # the motor is running
+                process.send_signal(signal.SIGTERM)
+                break
+        rest = process.stderr.read()
+        assert process.wait(timeout=20) == 130
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert any(">> F41 P48 V1 M0" in line for line in seen)
+    after = rest.splitlines()
+    off = next(n for n, line in enumerate(after) if ">> F41 P48 V0 M0" in line)
+    closed = next(n for n, line in enumerate(after) if "ready -> closed" in line)
+    assert off < closed  # the motor was switched off over the link before it closed

@@ -193,8 +193,12 @@ async def test_gpio_valve_is_closed_by_its_timer_when_nobody_closes_it(
     valve.close()
 
 
-def test_pin_factory_by_name() -> None:
+def test_pin_factory_by_name_or_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     assert type(make_pin_factory("mock")).__name__ == "MockFactory"
+    monkeypatch.setenv("GPIOZERO_PIN_FACTORY", "mock")
+    assert type(make_pin_factory(None)).__name__ == "MockFactory"
+    monkeypatch.delenv("GPIOZERO_PIN_FACTORY")
+    assert make_pin_factory(None) is None  # gpiozero picks its default on first use
     with pytest.raises(ToolConfigError, match="unknown gpiozero pin factory 'bogus'"):
         make_pin_factory("bogus")
 

@@ -266,15 +266,23 @@ async def test_irrigate_visits_in_a_short_order_and_doses_each_plant(rig: Rig) -
     assert rig.emulator.pins.value(VALVE) == 0
 
 
-async def test_the_valve_is_closed_after_a_crash_of_the_sequence(rig: Rig) -> None:
-    tools = await rig.toolkit(mounted=None)
+@pytest.mark.parametrize("valve_kind", ["firmware", "gpio"])
+async def test_the_valve_is_closed_after_a_crash_of_the_sequence(
+    rig: Rig, mock_factory: MockFactory, valve_kind: str
+) -> None:
+    pin = VALVE if valve_kind == "firmware" else 22
+    config = fast_config(nozzle={"valve": {"kind": valve_kind, "pin": pin}})
+    tools = await rig.toolkit(config, pin_factory=mock_factory, mounted=None)
     rig.emulator.faults.stall_axis("x", at_mm=1000.0)  # the way to the last plant is blocked
     with pytest.raises(SequenceFailed, match="irrigation failed at step 'travel'") as info:
         await tools.irrigate({"a": (10.0, 10.0), "b": (140.0, 10.0)})
     record = info.value.record
     assert [d.plant for d in record.doses] == ["a"]
-    assert rig.emulator.pins.value(VALVE) == 0
-    assert rig.pin_values(VALVE)[-1] == (0, "command")
+    if valve_kind == "firmware":
+        assert rig.emulator.pins.value(VALVE) == 0
+        assert rig.pin_values(VALVE)[-1] == (0, "command")
+    else:
+        assert [s.state for s in mock_factory.pin(pin).states] == [0, 1.0, 0.0]
     assert not tools.nozzle.is_open
 
 
