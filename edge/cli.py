@@ -16,6 +16,7 @@ REGISTRARS: tuple[str, ...] = (
     "edge.garden.cli",
     "drivers.farmbot.cli",
     "drivers.tools.cli",
+    "edge.tracking.cli",
 )
 
 
