@@ -7,7 +7,8 @@
     polyprune hw shears --port PORT [--cut-angle-deg A] [--center-cm X Y --point-cm X Y]
         orient, tilt vertical, close, reopen, stow where the gantry is; or a whole prune
     polyprune hw nozzle --port PORT [--dose-ml ML] [--at-cm X Y]
-        open the valve for one dose where the gantry is, or water the plant at (X, Y)
+        open the valve for one dose where the gantry is (nothing mounted: hold a measuring
+        jug under the nozzle to check flow_ml_per_s), or water the plant at (X, Y)
     polyprune hw depth --port PORT [--at-cm X Y]
         measure the distance to the canopy (raw reading and cm), over (X, Y) if given
 
@@ -88,7 +89,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     helps = {
         "rotary": "mount a rotary pruner, run its motor, return it (or a whole prune)",
         "shears": "orient, tilt, close, reopen and stow the shears (or a whole prune)",
-        "nozzle": "give one dose of water (here, or at a plant)",
+        "nozzle": "give one dose of water (here, nothing mounted; or at a plant with --at-cm)",
         "depth": "measure the distance to the canopy",
     }
     for part in PARTS:

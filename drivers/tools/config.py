@@ -19,7 +19,9 @@ half in gantry mm. Servo angles are the servo's own degrees (0-180).
 
 The defaults follow the paper's garden (the research code's FarmBot pins): rotary relay on
 pin 48, water valve on pin 8, depth sensor on analog pin 54, shears servos on 5 (closing),
-11 (cut angle) and 6 (tilt), tools in a rack on the west side (x near 0).
+11 (cut angle) and 6 (tilt), tools in a rack on the west side (x near 0), 3.5 s of valve
+for a 200 mL dose. Positions (slots, bed-half origins, tool and sensor offsets) are
+placeholders of the right order: measure them on the machine and configure them.
 """
 
 from __future__ import annotations

@@ -133,6 +133,7 @@ class ToolKit:
         self._parts: list[Any] = []
         self._estop = asyncio.Event()  # set by an e-stop: the waits of a sequence end at once
         self._reprepare = False  # set when the firmware reset or the port came back
+        self._sequence = asyncio.Lock()  # one sequence at a time
         try:
             self.rotary = RotaryPruner(self._add(build_switch(
                 "rotary motor", config.rotary.motor, gantry=gantry, pin_factory=pin_factory)),
@@ -203,7 +204,9 @@ class ToolKit:
 
     def force_safe_now(self) -> None:
         """Synchronously drive every GPIO part safe (firmware parts: see emergency_stop)."""
-        self.nozzle.force_safe_now()
+        nozzle = getattr(self, "nozzle", None)  # absent when construction failed early
+        if nozzle is not None:
+            nozzle.force_safe_now()
         for part in self._parts:
             try:
                 part.force_safe_now()
@@ -248,6 +251,7 @@ class ToolKit:
         if state == LinkState.ESTOPPED:
             log.warning("the link is e-stopped: GPIO parts driven safe")
             self._estop.set()
+            self._reprepare = True  # the firmware detached its servos
             self.force_safe_now()
         elif state in (LinkState.CONNECTING, LinkState.CONFIGURING):
             self._reprepare = True  # a reset forgets pin modes and detaches the servos
@@ -325,12 +329,20 @@ class ToolKit:
         half: str = "left",
     ) -> PruneRecord:
         """Cut at `point_cm` of the plant centred at `plant_center_cm` (cm in bed half `half`)
-        with `tool` ("rotary" or "shears"); the record of every step.
+        with `tool` ("rotary" or "shears"); the record of every step. One sequence runs at
+        a time (a second call waits).
 
         Raises ToolConfigError (nothing moved) for an unknown tool or half, a point outside
-        the half or on the centre; SequenceFailed (with .record) when a step fails, after
-        making everything safe; CancelledError when the task is cancelled (also made safe).
+        the half or on the centre; EmergencyStopped while e-stopped; SequenceFailed (with
+        .record) when a step fails, after making everything safe; CancelledError when the
+        task is cancelled (also made safe).
         """
+        async with self._sequence:
+            return await self._prune(plant_center_cm, point_cm, tool, half)
+
+    async def _prune(
+        self, plant_center_cm: Sequence[float], point_cm: Sequence[float], tool: str, half: str
+    ) -> PruneRecord:
         if tool not in TOOLS:
             raise ToolConfigError(f"unknown tool {tool!r}: use one of {list(TOOLS)}")
         transform = self.transform(half)
@@ -452,22 +464,39 @@ class ToolKit:
         (default NozzleConfig.dose_ml), visiting them in a short path order.
 
         The nozzle is mounted first when it has a slot. Raises ToolConfigError (nothing
-        moved) for a bad dose, half or centre; SequenceFailed with the record (valve closed)
-        when a step fails.
+        moved) for a bad dose, half or centre; EmergencyStopped while e-stopped;
+        SequenceFailed with the record (valve closed) when a step fails.
         """
+        async with self._sequence:
+            return await self._irrigate(plants, dose_ml, half)
+
+    async def _irrigate(
+        self,
+        plants: Mapping[str, Sequence[float]] | Sequence[Sequence[float]],
+        dose_ml: float | None,
+        half: str,
+    ) -> IrrigationRecord:
         dose = self.config.nozzle.dose_ml if dose_ml is None else dose_ml
         named = dict(plants) if isinstance(plants, Mapping) else {
             str(n): c for n, c in enumerate(plants)}
         transform = self.transform(half)
         try:
             open_s = self.nozzle.open_time_s(dose)
-            centers = {name: (float(c[0]), float(c[1])) for name, c in named.items()}
-            targets = {name: transform.to_gantry_mm(c) for name, c in centers.items()}
-        except (ValueError, TypeError, IndexError) as exc:
+        except ToolConfigError as exc:
             raise ToolConfigError(f"irrigate: {exc}") from None
+        centers: dict[str, Point] = {}
+        targets: dict[str, Point] = {}
+        for name, center in named.items():
+            try:
+                centers[name] = (float(center[0]), float(center[1]))
+                targets[name] = transform.to_gantry_mm(centers[name])
+            except (ValueError, TypeError, IndexError) as exc:
+                raise ToolConfigError(f"irrigate: plant {name!r}: {exc}") from None
         geometry = self.config.nozzle.geometry
         await self._start_sequence()
         steps = StepLog(log, f"irrigate {len(named)} plants")
+        if not targets:
+            return self._irrigation_record(half, [], [], 0.0, steps, "done", None)
         doses: list[PlantDose] = []
         names = list(targets)
         outcome: Outcome = "done"

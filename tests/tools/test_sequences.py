@@ -309,3 +309,27 @@ async def test_after_a_firmware_reset_the_tools_are_prepared_again(rig: Rig) -> 
     before = sent[:first_move]
     assert "F43 P48 M1" in before and "F43 P8 M1" in before and "F43 P63 M2" in before
     assert "F61 P6 V0" in before  # stowed again before anything moved
+
+
+async def test_irrigate_names_a_bad_plant_and_does_nothing_for_none(rig: Rig) -> None:
+    tools = await rig.toolkit(mounted=None)
+    mark = rig.mark()
+    with pytest.raises(ToolConfigError, match=r"plant 'kale-2': point .* outside bed half"):
+        await tools.irrigate({"kale-1": (10.0, 10.0), "kale-2": (10.0, 190.0)})
+    record = await tools.irrigate({})
+    assert (record.outcome, record.order, record.total_ml) == ("done", (), 0.0)
+    assert rig.sent_since(mark) == []
+
+
+async def test_sequences_run_one_at_a_time(rig: Rig) -> None:
+    tools = await rig.toolkit(mounted=None)
+    mark = rig.mark()
+    first = asyncio.ensure_future(tools.prune((40.0, 60.0), (50.0, 60.0), "shears"))
+    second = asyncio.ensure_future(tools.irrigate({"a": (30.0, 30.0)}))
+    prune, irrigation = await asyncio.gather(first, second)
+    assert prune.outcome == irrigation.outcome == "done"
+    sent = rig.sent_since(mark)
+    # the irrigation's first move (over the nozzle's slot) waits for the whole prune
+    assert sent.index("G00 X20 Y100 Z0") > sent.index("F61 P5 V0")  # after the shears reopened
+    assert sent.index("G00 X20 Y100 Z0") > sent.index("F61 P6 V0")  # and were stowed
+    assert rig.twin is not None and rig.twin.events == ["mounted nozzle"]
