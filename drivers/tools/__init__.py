@@ -44,7 +44,7 @@ from drivers.tools.errors import (
     TravelRefused,
 )
 from drivers.tools.geometry import BedTransform, rotary_cut_axis, shears_cut_angle_deg
-from drivers.tools.records import IrrigationRecord, PruneRecord, StepRecord
+from drivers.tools.records import IrrigationRecord, PartRecord, PruneRecord, StepRecord
 from drivers.tools.toolkit import ToolKit, firmware_parameters, short_path
 
 __all__ = [
@@ -64,6 +64,7 @@ __all__ = [
     "IrrigationRecord",
     "Mcp3008Input",
     "NozzleConfig",
+    "PartRecord",
     "PruneRecord",
     "RotaryConfig",
     "RotaryVariant",

@@ -48,7 +48,7 @@ from drivers.farmbot.pty_server import PtyServer
 from drivers.tools.config import ToolsConfig
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
 from drivers.tools.errors import SequenceFailed, ToolConfigError, ToolError
-from drivers.tools.records import StepLog
+from drivers.tools.records import PartRecord, StepLog
 from drivers.tools.toolkit import ToolKit, firmware_parameters
 from edge.errors import UserError
 
@@ -244,8 +244,8 @@ async def _hw_part(args: argparse.Namespace, config: ToolsConfig, limits: Gantry
                     server.emulator, config.depth.input.pin, tools.depth.calibration,
                     lambda _position: args.emulated_depth_cm))
         await tools.prepare()
-        return await _EXERCISES[args.hw_part](tools, args)
-    raise AssertionError("unreachable")
+        record = await _EXERCISES[args.hw_part](tools, args)
+    return record
 
 
 async def _exercise(name: str, tools: ToolKit,
@@ -258,33 +258,13 @@ async def _exercise(name: str, tools: ToolKit,
             detail["failures"] = await tools.make_safe()
     except BaseException as exc:
         outcome = await tools.recover(steps, exc)
-        record = _part_record(name, steps, outcome, f"{type(exc).__name__}: {exc}")
-        if isinstance(exc, Exception) and not isinstance(exc, asyncio.CancelledError):
-            raise SequenceFailed(f"{name} {outcome}: {exc}", _Dict(record)) from exc
+        record = PartRecord(name, steps.started_at, steps.elapsed_s(), outcome,
+                            tuple(steps.steps), f"{type(exc).__name__}: {exc}")
+        if isinstance(exc, Exception):
+            raise SequenceFailed(f"{name} {outcome}: {exc}", record) from exc
         raise
-    return _part_record(name, steps, "done", None)
-
-
-class _Dict:
-    """A plain record with to_dict(), for SequenceFailed.record."""
-
-    def __init__(self, data: dict[str, Any]) -> None:
-        self.data = data
-
-    def to_dict(self) -> dict[str, Any]:
-        return self.data
-
-
-def _part_record(name: str, steps: StepLog, outcome: str, error: str | None) -> dict[str, Any]:
-    return {
-        "part": name, "started_at": steps.started_at, "duration_s": steps.elapsed_s(),
-        "outcome": outcome, "error": error,
-        "steps": [
-            {"name": s.name, "started_s": s.started_s, "duration_s": s.duration_s, "ok": s.ok,
-             "detail": s.detail, "error": s.error}
-            for s in steps.steps
-        ],
-    }
+    return PartRecord(name, steps.started_at, steps.elapsed_s(), "done",
+                      tuple(steps.steps)).to_dict()
 
 
 async def _rotary(tools: ToolKit, args: argparse.Namespace) -> dict[str, Any]:

@@ -89,6 +89,22 @@ class IrrigationRecord:
         return dataclasses.asdict(self)
 
 
+@dataclass(frozen=True)
+class PartRecord:
+    """One bring-up exercise of a part (`polyprune hw ...`): its steps and outcome."""
+
+    part: str
+    started_at: str
+    duration_s: float
+    outcome: Outcome
+    steps: tuple[StepRecord, ...]
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as JSON-ready data."""
+        return dataclasses.asdict(self)
+
+
 class StepLog:
     """Collects StepRecords and logs each step on `logger` as it ends."""
 
