@@ -333,3 +333,16 @@ async def test_sequences_run_one_at_a_time(rig: Rig) -> None:
     assert sent.index("G00 X20 Y100 Z0") > sent.index("F61 P5 V0")  # after the shears reopened
     assert sent.index("G00 X20 Y100 Z0") > sent.index("F61 P6 V0")  # and were stowed
     assert rig.twin is not None and rig.twin.events == ["mounted nozzle"]
+
+
+async def test_a_deep_cut_is_clamped_at_the_soil_and_the_tool_can_go_back(rig: Rig) -> None:
+    config = fast_config(cut_overshoot_cm=30.0, rotary={"return_after_cut": True})
+    tools = await rig.toolkit(config, mounted=None)
+    rig.canopy_cm = 38.0  # tip wanted at 80 - 680 mm: below the soil limit of -400 mm
+    mark = rig.mark()
+    record = await tools.prune((40.0, 60.0), (40.0, 48.0), "rotary")
+    assert (record.variant, record.z_cut_mm, record.clamped_at_soil) == ("rotary_x", -400.0, True)
+    assert "G00 X550 Y480 Z-400" in rig.sent_since(mark)
+    assert [s.name for s in record.steps][-2:] == ["return tool", "make safe"]
+    assert rig.twin is not None and rig.twin.events == ["mounted rotary_x", "returned rotary_x"]
+    assert tools.rack.mounted is None
