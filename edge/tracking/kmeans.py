@@ -45,6 +45,8 @@ class KMeansConfig:
     min_scale_cm: float = 1.0
     max_samples: int = 40000
     radius_about_prior: bool = True
+    min_component_cm2: float = 3.0
+    core_radius_cm: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.radius_quantile <= 1.0:
@@ -54,19 +56,38 @@ class KMeansConfig:
 
 
 def _type_pixels(frame: LabelFrame, label_id: int, centers: np.ndarray,
-                 gates: np.ndarray | None) -> np.ndarray:
+                 gates: np.ndarray | None, cores: np.ndarray, min_component_cm2: float
+                 ) -> np.ndarray:
     """(x, y) cm of the type's pixel centres, N x 2 float64; with `gates`, only those within
-    gates[k] cm of centers[k] for some k."""
+    gates[k] cm of centers[k] for some k. Connected pieces of the type smaller than
+    `min_component_cm2` are dropped unless they reach into a core disk (cores[k] cm about
+    centers[k]): stray segmentation specks, not leaves of a plant growing outwards."""
     cols = frame.shape[1]
     if gates is None:
-        flat = np.flatnonzero(frame.labels == label_id)
+        mask = frame.labels == label_id
     else:
         mask = np.zeros(frame.shape, dtype=bool)
         for (cx, cy), g in zip(centers, gates, strict=True):
             w = window(frame, (float(cx), float(cy)), float(g))
             if not w.empty:
                 mask[w.rows, w.cols] |= (w.labels == label_id) & (w.dist_cm <= np.float32(g))
-        flat = np.flatnonzero(mask)
+    min_px = min_component_cm2 / frame.pixel_area_cm2
+    if min_px > 1 and mask.any():
+        rr, cc = np.nonzero(np.any(mask, axis=1))[0], np.nonzero(np.any(mask, axis=0))[0]
+        box = (slice(rr[0], rr[-1] + 1), slice(cc[0], cc[-1] + 1))
+        sub = mask[box]
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(sub.view(np.uint8), connectivity=8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+        core = np.zeros(frame.shape, dtype=bool)
+        for (cx, cy), r in zip(centers, cores, strict=True):
+            w = window(frame, (float(cx), float(cy)), float(r))
+            if not w.empty:
+                core[w.rows, w.cols] |= w.dist_cm <= np.float32(r)
+        keep |= np.bincount(comp[core[box] & sub], minlength=n) > 0
+        keep[0] = False
+        mask = np.zeros(frame.shape, dtype=bool)
+        mask[box] = keep[comp]
+    flat = np.flatnonzero(mask)
     return np.stack([(flat % cols + 0.5) / frame.px_per_cm_x,
                      (flat // cols + 0.5) / frame.px_per_cm_y], axis=1)
 
@@ -130,7 +151,9 @@ def kmeans_measure(frame: LabelFrame, prior: GardenState, bounds: SearchBounds,
     for label_id, ids in by_type.items():
         centers = np.array([prior.disks[i].center_cm for i in ids], np.float64)
         gates = np.array([bounds.upper_cm[i] for i in ids], np.float64)
-        points = _type_pixels(frame, label_id, centers, gates if config.gate else None)
+        cores = np.array([max(config.core_radius_cm, prior.disks[i].radius_cm) for i in ids])
+        points = _type_pixels(frame, label_id, centers, gates if config.gate else None, cores,
+                              config.min_component_cm2)
         points, weight = _subsample(points, config.max_samples)
         if len(points) == 0:
             out.update({i: Measurement(0.0, None, 0.0) for i in ids})

@@ -24,23 +24,25 @@ class MixedRule:
     """When a plant's disk comes from K-Means rather than BFS (cm, days, fraction 0..1).
 
     K-Means for every plant up to `kmeans_until_day` (early days: little occlusion, clusters
-    of similar size); after it, K-Means for plants whose type's Table II r_max lies in
-    [kmeans_min_type_r_max_cm, kmeans_max_type_r_max_cm] and whose prior disk is at most
-    `kmeans_max_occlusion` covered by other types' pixels; BFS for all others.
+    of similar size; 0: never); after it, K-Means for large plants: prior radius at least
+    `kmeans_min_radius_cm`, type's Table II r_max at least `kmeans_min_type_r_max_cm`, and
+    at most `kmeans_max_occlusion` of the prior disk covered by other types' pixels; BFS for
+    all others (dense, small, occluded plants).
     """
 
-    kmeans_until_day: int = 10
-    kmeans_min_type_r_max_cm: float = 20.0
-    kmeans_max_type_r_max_cm: float = math.inf
+    kmeans_until_day: int = 0
+    kmeans_min_radius_cm: float = 10.0
+    kmeans_min_type_r_max_cm: float = 25.0
     kmeans_max_occlusion: float = 0.25
 
-    def use_kmeans(self, type_r_max_cm: float, day: int, occlusion: float) -> bool:
-        """Whether K-Means tracks a plant of this type today at this occlusion."""
+    def use_kmeans(self, type_r_max_cm: float, day: int, occlusion: float,
+                   prior_radius_cm: float = math.inf) -> bool:
+        """Whether K-Means tracks a plant of this type, at this prior radius, today."""
         if day <= self.kmeans_until_day:
             return True
-        if not self.kmeans_min_type_r_max_cm <= type_r_max_cm <= self.kmeans_max_type_r_max_cm:
-            return False
-        return occlusion <= self.kmeans_max_occlusion
+        return (prior_radius_cm >= self.kmeans_min_radius_cm
+                and type_r_max_cm >= self.kmeans_min_type_r_max_cm
+                and occlusion <= self.kmeans_max_occlusion)
 
 
 class MixedTracker(DiskTracker):
@@ -69,7 +71,7 @@ class MixedTracker(DiskTracker):
         for p in prior.plants:
             disk: Disk = prior.disks[p.id]
             occ = other_cover(frame, disk, self.label_ids[p.id])
-            if self.rule.use_kmeans(self._type_r_max[p.id], frame.day, occ):
+            if self.rule.use_kmeans(self._type_r_max[p.id], frame.day, occ, disk.radius_cm):
                 chosen[p.id] = (by_km[p.id], "kmeans")
             else:
                 chosen[p.id] = (by_bfs[p.id], "bfs")

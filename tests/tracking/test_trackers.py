@@ -150,17 +150,19 @@ def test_size_aware_kmeans_copes_with_very_different_cluster_sizes(params):
 
 
 def test_mixed_rule_and_the_trackers_it_names(params):
-    rule = MixedRule(kmeans_until_day=5, kmeans_min_type_r_max_cm=25.0,
-                     kmeans_max_occlusion=0.3)
-    assert rule.use_kmeans(10.0, 5, 0.9)
-    assert rule.use_kmeans(37.0, 10, 0.1)
-    assert not rule.use_kmeans(19.0, 10, 0.1)
-    assert not rule.use_kmeans(37.0, 10, 0.5)
+    rule = MixedRule(kmeans_until_day=5, kmeans_min_radius_cm=4.0,
+                     kmeans_min_type_r_max_cm=25.0, kmeans_max_occlusion=0.3)
+    assert rule.use_kmeans(10.0, 5, 0.9, 0.5)
+    assert rule.use_kmeans(37.0, 10, 0.1, 6.0)
+    assert not rule.use_kmeans(37.0, 10, 0.1, 3.0)
+    assert not rule.use_kmeans(19.0, 10, 0.1, 6.0)
+    assert not rule.use_kmeans(37.0, 10, 0.5, 6.0)
     placement = two_plant_state(0, (0.0, 0.0)).placement
     tracker = MixedTracker(placement, params, rule=rule)
-    early = tracker.update(disk_frame(two_plant_state(5, (6.0, 3.0)), 3.0))
-    assert early.tracker == {"a": "kmeans", "b": "kmeans"}
-    later = tracker.update(disk_frame(two_plant_state(6, (6.5, 3.3)), 3.0))
+    for day in range(1, 6):
+        early = tracker.update(disk_frame(two_plant_state(day, (1.2 * day, 0.8 * day)), 3.0))
+        assert early.tracker == {"a": "kmeans", "b": "kmeans"}
+    later = tracker.update(disk_frame(two_plant_state(6, (7.0, 5.0)), 3.0))
     assert later.tracker == {"a": "kmeans", "b": "bfs"}
 
 
