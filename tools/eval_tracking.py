@@ -214,13 +214,15 @@ def sweep_variants(placement: Placement, params: ParameterSet
         "kmeans quantile 0.95": lambda: KMeansTracker(
             p, q, config=KMeansConfig(radius_quantile=0.95)),
     }
-    for r_max in (20.0, 25.0, 30.0):
-        for occ in (0.1, 0.25, 0.5, 1.0):
-            v[f"mixed r_max>={r_max:g} occ<={occ:g}"] = (
-                lambda r=r_max, o=occ: MixedTracker(p, q, rule=MixedRule(r, None, o)))
-    for last in (20, 30, 40):
-        v[f"mixed r_max>=25 occ<=0.25 day<={last}"] = (
-            lambda d=last: MixedTracker(p, q, rule=MixedRule(25.0, d, 0.25)))
+    for min_type in (0.0, 25.0):
+        for occ in (0.1, 0.25, 1.0):
+            for min_r in (0.0, 10.0):
+                v[f"mixed r_max>={min_type:g} r>={min_r:g} occ<={occ:g}"] = (
+                    lambda t=min_type, o=occ, r=min_r: MixedTracker(
+                        p, q, rule=MixedRule(0, r, t, o)))
+    for last in (10, 20):
+        v[f"mixed K-Means up to day {last}"] = (
+            lambda d=last: MixedTracker(p, q, rule=MixedRule(d, math.inf, math.inf, 0.0)))
     return v
 
 

@@ -21,10 +21,14 @@ inside these bounds; the commit then
     parameter set's wilting days and final radius) from the radius it had when it disappeared,
     stage WILTING; it is never dropped and is measured again as soon as it shows;
   - a plant never seen yet stays a seed of radius 0 at its seed position (GERMINATION).
-Why the growth-ratio clamp is off by default: the simulator's ample-water prediction already
-bounds growth per plant, and in the calibrated garden plants grow by far more than 10 % a day
-in their fast phase (turnip 4 -> 40 cm in ten days), where a 1.1x clamp makes disks lag for
-weeks; tools/eval_tracking.py measures both.
+Which rules, and why (mean circle IoU against the true disks on the rendered 60-day cycle of
+tools/eval_tracking.py, ground-truth / synthetic-error label maps; defaults 0.734 / 0.714):
+  - the research code's 0.9x shrink clamp is kept (0.85 scores the same, 0.733 / 0.712);
+  - its 1.1x growth clamp is off: the simulator's ample-water prediction already bounds
+    growth per plant, and calibrated plants grow far more than 10 % a day in their fast phase
+    (turnip 4 -> 40 cm in ten days), where the clamp makes disks lag (0.692 / 0.672);
+  - its centre step (0.6 cm a day) and centre blend (0.5) are kept; our seed-offset rule
+    (0.2 x radius) adds the most: 0.5 x radius scores 0.685 / 0.661, none 0.674 / 0.649.
 """
 
 from __future__ import annotations

@@ -6,6 +6,12 @@ centre, binned into rings of `ring_width_cm` from the day's lower radius bound o
 np.bincount gives each ring's pixel count and plant-type count at once. The radius is the
 inner edge of the first ring in which fewer than `stop_fraction` (10 %) of the newly reached
 pixels are of the plant's type, or the upper bound (the simulator's maximum) if none is.
+
+Pixels of other plant types count as unknown by default (`occluder_weight` 0): a taller
+neighbour lying over the plant is no evidence that the plant ends there. The paper's rule,
+where every newly reached pixel counts (`occluder_weight` 1), stops at the first occluded ring
+and shrinks half-covered plants: on the rendered 60-day cycle (tools/eval_tracking.py) it
+scores a mean circle IoU of 0.691 against the true disks, the default 0.734.
 """
 
 from __future__ import annotations
@@ -44,10 +50,14 @@ class BFSConfig:
 
 def bfs_measure(frame: LabelFrame, prior: GardenState, bounds: SearchBounds,
                 label_ids: dict[str, int], config: BFSConfig) -> dict[str, Measurement]:
-    """Search outwards from each plant's prior centre between its lower and upper radius."""
+    """Search outwards from each plant's prior centre between its lower and upper radius.
+
+    Only the plants in `label_ids` (plant id -> label id) are measured."""
     ring_cm = max(config.ring_width_cm, 1.0 / min(frame.px_per_cm_x, frame.px_per_cm_y))
     out: dict[str, Measurement] = {}
     for p in prior.plants:
+        if p.id not in label_ids:
+            continue
         center = prior.disks[p.id].center_cm
         lo, up = bounds.lower_cm[p.id], bounds.upper_cm[p.id]
         w = window(frame, center, up)

@@ -143,10 +143,13 @@ def _plain(points: np.ndarray, centers: np.ndarray, allowed: np.ndarray | None,
 
 def kmeans_measure(frame: LabelFrame, prior: GardenState, bounds: SearchBounds,
                    label_ids: dict[str, int], config: KMeansConfig) -> dict[str, Measurement]:
-    """Cluster each type's pixels into one cluster per plant of the type; one disk each."""
+    """Cluster each type's pixels into one cluster per plant of the type; one disk each.
+
+    Only the plants in `label_ids` (plant id -> label id) are measured."""
     by_type: dict[int, list[str]] = {}
     for p in prior.plants:
-        by_type.setdefault(label_ids[p.id], []).append(p.id)
+        if p.id in label_ids:
+            by_type.setdefault(label_ids[p.id], []).append(p.id)
     out: dict[str, Measurement] = {}
     for label_id, ids in by_type.items():
         centers = np.array([prior.disks[i].center_cm for i in ids], np.float64)

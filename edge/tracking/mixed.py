@@ -1,8 +1,27 @@
 """The mixed tracker (seed paper, section V): K-Means for large plants and early, less
 occluded days, BFS for dense, small plants; both measured from one shared prior each day.
 
-The rule (MixedRule) is configurable; its defaults are chosen from tools/eval_tracking.py
-on the twin (see MixedRule).
+The rule (MixedRule) is configurable. Its default: K-Means for large plants (prior radius at
+least 10 cm, any type) whose prior disk is at most 10 % covered by other types' pixels, BFS for
+everything else (small, dense, occluded plants). It comes from tools/eval_tracking.py --sweep
+on a rendered 60-day paper-20 cycle (calibrated parameters, 3 px/cm), scored by mean circle
+IoU against the true disks over all types and days, on ground-truth label maps ("clean") and
+on label maps with synthetic segmentation errors (--noise 0.1, "noisy"):
+    tracker / rule                                  clean IoU   noisy IoU
+    BFS                                               0.734       0.714
+    K-Means                                           0.741       0.669
+    mixed, default (r >= 10 cm, occlusion <= 0.1)     0.731       0.714
+    mixed, large types (r_max >= 25), occl. <= 0.1    0.735       0.705
+    mixed, any plant with occlusion <= 0.1            0.744       0.693
+    mixed, K-Means for all up to day 10 / day 20      0.736/0.747 0.685/0.687
+K-Means gains on clean labels through small, early plants and loses most on noisy labels
+through the same plants (stray specks near seeds and small plants); on large, unoccluded
+plants BFS and K-Means agree within about 0.01. The default gives K-Means only the plants
+where it is safe: it ties the most robust tracker (BFS) on noisy labels, which is what the
+segmentation model delivers, and is within 0.016 of the best variant on clean labels, while
+the best clean-label variants (K-Means for all up to day 20, or for any plant with occlusion
+<= 0.1) lose 0.027 and 0.021 on noisy labels and pure K-Means 0.045. In this twin the mixed
+rule thus buys robustness, not accuracy over BFS.
 """
 
 from __future__ import annotations
@@ -10,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from edge.garden.state import Disk, Placement
+from edge.garden.state import Disk, GardenState, Placement
 from edge.garden.types import ParameterSet, plant_catalog
 from edge.tracking.base import DiskTracker, Measurement, SearchBounds, TrackingLimits, other_cover
 from edge.tracking.bfs import BFSConfig, bfs_measure
@@ -32,8 +51,8 @@ class MixedRule:
 
     kmeans_until_day: int = 0
     kmeans_min_radius_cm: float = 10.0
-    kmeans_min_type_r_max_cm: float = 25.0
-    kmeans_max_occlusion: float = 0.25
+    kmeans_min_type_r_max_cm: float = 0.0
+    kmeans_max_occlusion: float = 0.1
 
     def use_kmeans(self, type_r_max_cm: float, day: int, occlusion: float,
                    prior_radius_cm: float = math.inf) -> bool:
@@ -60,22 +79,28 @@ class MixedTracker(DiskTracker):
         catalog = plant_catalog()
         self._type_r_max = {p.id: catalog.get(p.type).r_max_cm for p in placement.plants}
 
-    def measure(self, frame: LabelFrame, prior, bounds: SearchBounds) -> dict[str, Measurement]:
+    def measure(self, frame: LabelFrame, prior: GardenState,
+                bounds: SearchBounds) -> dict[str, Measurement]:
         return {pid: m for pid, (m, _) in self._choose(frame, prior, bounds).items()}
 
-    def _choose(self, frame: LabelFrame, prior, bounds: SearchBounds
+    def _choose(self, frame: LabelFrame, prior: GardenState, bounds: SearchBounds
                 ) -> dict[str, tuple[Measurement, str]]:
-        by_bfs = bfs_measure(frame, prior, bounds, self.label_ids, self.bfs_config)
-        by_km = kmeans_measure(frame, prior, bounds, self.label_ids, self.kmeans_config)
-        chosen = {}
+        """Both measurements from the shared prior; per plant the one the rule picks."""
+        use_km: set[str] = set()
         for p in prior.plants:
             disk: Disk = prior.disks[p.id]
             occ = other_cover(frame, disk, self.label_ids[p.id])
             if self.rule.use_kmeans(self._type_r_max[p.id], frame.day, occ, disk.radius_cm):
-                chosen[p.id] = (by_km[p.id], "kmeans")
-            else:
-                chosen[p.id] = (by_bfs[p.id], "bfs")
-        return chosen
+                use_km.add(p.id)
+        # K-Means clusters a type's pixels among all plants of the type, so it runs for every
+        # type with a plant it tracks; BFS runs only for the plants it tracks.
+        km_types = {self.label_ids[pid] for pid in use_km}
+        km_ids = {pid: t for pid, t in self.label_ids.items() if t in km_types}
+        bfs_ids = {pid: t for pid, t in self.label_ids.items() if pid not in use_km}
+        by_km = kmeans_measure(frame, prior, bounds, km_ids, self.kmeans_config)
+        by_bfs = bfs_measure(frame, prior, bounds, bfs_ids, self.bfs_config)
+        return {pid: (by_km[pid], "kmeans") if pid in use_km else (by_bfs[pid], "bfs")
+                for pid in self.label_ids}
 
     def update(self, frame: LabelFrame) -> TrackedState:
         prior = self.state.garden
