@@ -1,0 +1,798 @@
+"""`GardenApp`: the asyncio state machine of one garden.
+
+The event loop keeps the serial link, MQTT, the timers and the watchdog alive; heavy work
+(ONNX, OpenCV, the simulator, rendering) runs in `Worker`, one thread, whose current job
+carries a heartbeat so a stuck job is noticed (`worker_stuck_s`).
+
+One action runs at a time (irrigating, sensing -> planning -> pruning). Every action has
+an idempotency key in the journal (`c<cycle>/d<day>/<plant>/<action>`), recorded `started`
+before the hardware moves and `done` / `failed` / `cancelled` when it ends, so that a
+restart runs neither a finished cut nor a finished dose again. A cut the service died
+during (`interrupted`) is cut again (cutting the same point twice removes nothing more); a
+dose it died during is not given again (the plant may have had it: over-watering is the
+worse error) and stays recorded as interrupted.
+
+Pause: the tool step in progress is aborted safely (the tool sequence's own recovery: motor
+off, valve closed, shears stowed, tool raised), and the session resumes at that plant.
+E-stop: `E` is written at once (from the MQTT callback, before anything else), the action
+is cancelled, and only `unlock` leaves the e-stopped state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import datetime as dt
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+from drivers.camera import CameraError, CameraSource, Capture
+from drivers.farmbot.errors import FarmbotError
+from drivers.tools.errors import SequenceFailed, ToolError
+from drivers.tools.toolkit import short_path
+from edge.app.clock import Clock
+from edge.app.commands import (
+    CommandError,
+    IrrigateCommand,
+    PruneCommand,
+    parse_command,
+    reply,
+)
+from edge.app.config import AppConfig
+from edge.app.estimator import EstimationError, StateEstimator
+from edge.app.hardware import Machinery
+from edge.app.journal import Journal, action_key
+from edge.app.machine import AppState, Machine
+from edge.app.mqtt import MqttBridge
+from edge.app.planner import PlannedPrune, plan_one, plan_session
+from edge.app.schedule import GardenSchedule, Occurrence
+from edge.app.twin import TwinGarden
+from edge.garden.state import GardenState, Placement
+from edge.garden.types import ParameterSet
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+CAPTURE_REUSE_S = 300.0  # an estimate uses a capture of the same day at most this old
+
+
+class WorkerStuck(RuntimeError):
+    """A worker job ran longer than allowed."""
+
+
+class Worker:
+    """One worker thread for heavy jobs, with the running job's name and start time."""
+
+    def __init__(self) -> None:
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pp-worker")
+        self.job: str | None = None
+        self.job_started: float | None = None  # time.monotonic()
+        self._lock = threading.Lock()
+
+    async def run(self, name: str, fn: Callable[..., T], *args: Any) -> T:
+        """Run `fn(*args)` in the worker thread; the loop stays free meanwhile."""
+        def wrapped() -> T:
+            with self._lock:
+                self.job, self.job_started = name, time.monotonic()
+            try:
+                return fn(*args)
+            finally:
+                with self._lock:
+                    self.job, self.job_started = None, None
+
+        return await asyncio.get_running_loop().run_in_executor(self._pool, wrapped)
+
+    def busy_for_s(self) -> tuple[str, float] | None:
+        """(job, seconds it has run) for the job in progress."""
+        with self._lock:
+            if self.job is None or self.job_started is None:
+                return None
+            return self.job, time.monotonic() - self.job_started
+
+    def close(self) -> None:
+        """Stop taking jobs (a running one finishes in its thread)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class Paused(Exception):
+    """The current tool step was aborted by a pause."""
+
+
+@dataclass
+class Status:
+    """What `.../state` reports besides the machine state."""
+
+    action: str | None = None
+    plant: str | None = None
+    last_error: str | None = None
+    last_metrics: dict[str, Any] | None = None
+
+
+class GardenApp:
+    """One garden's service: schedule, actions, commands, journal and MQTT.
+
+    Parts are injected: `clock` (wall or simulated), `machinery` (started hardware),
+    `camera`, `estimator`, `journal`, optionally `twin` (the simulated garden behind a twin
+    camera) and `mqtt_factory` (None: no MQTT). `notify(text)` sends sd_notify messages.
+    """
+
+    def __init__(self, config: AppConfig, *, clock: Clock, machinery: Machinery,
+                 camera: CameraSource, estimator: StateEstimator, journal: Journal,
+                 placement: Placement, params: ParameterSet, twin: TwinGarden | None = None,
+                 mqtt: bool = True, notify: Callable[[str], None] | None = None) -> None:
+        self.config = config
+        self.clock = clock
+        self.machinery = machinery
+        self.camera = camera
+        self.estimator = estimator
+        self.journal = journal
+        self.placement = placement
+        self.params = params
+        self.twin = twin
+        self.schedule = GardenSchedule(config.garden, config.schedule)
+        self.machine = Machine()
+        self.worker = Worker()
+        self.status = Status()
+        self.cycle = config.garden.cycle
+        self.notify = notify or (lambda text: None)
+        self._use_mqtt = mqtt and config.mqtt.enabled
+        self.mqtt: MqttBridge | None = None
+        self._action: asyncio.Task[Any] | None = None
+        self._step: asyncio.Task[Any] | None = None
+        self._resume = asyncio.Event()
+        self._resume.set()
+        self._last_capture: tuple[int, dt.datetime, Capture] | None = None
+        self._tasks: list[asyncio.Task[Any]] = []
+        self._spawned: set[asyncio.Task[Any]] = set()
+        self._stuck_reported = False
+        self.healthy = True
+        self.stopped = asyncio.Event()
+        self.machine.listen(self._on_transition)
+
+    # -- life cycle ------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Recover from the journal, connect MQTT, record missed tasks, go idle."""
+        loop = asyncio.get_running_loop()
+        if self._use_mqtt:
+            self.mqtt = MqttBridge(self.config.mqtt, self.config.garden.id, loop,
+                                   self.handle_command)
+            self.mqtt.start()
+        interrupted = self.journal.mark_interrupted()
+        for key in interrupted:
+            log.warning("action %s was interrupted by the last stop", key)
+            self._error("journal", f"action {key} was interrupted by the last stop")
+        self._restore_tracker()
+        self.machinery.on_link_state(self._on_link_state)
+        self._record_missed(self.clock.now())
+        self.machine.to(AppState.IDLE, "hardware up")
+        self._tasks = [asyncio.create_task(self._scheduler(), name="scheduler"),
+                       asyncio.create_task(self._health(), name="health")]
+
+    async def stop(self, reason: str = "stop requested") -> None:
+        """Stop safely: the action cancelled (its tools made safe), blades off, water off,
+        tools stowed, `offline` published, journal closed. Idempotent."""
+        if self.machine.state == AppState.STOPPING:
+            await self.stopped.wait()
+            return
+        self.machine.to(AppState.STOPPING, reason)
+        for task in self._tasks:
+            task.cancel()
+        if self._action is not None and not self._action.done():
+            self._action.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await asyncio.wait_for(asyncio.shield(self._action), 30.0)
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        try:
+            await self.machinery.close()
+        except Exception as exc:
+            log.exception("closing the hardware failed")
+            self._error("hardware", f"closing failed: {exc}")
+        self.worker.close()
+        self.camera.close()
+        if self.mqtt is not None:
+            self._publish_state()
+            await asyncio.to_thread(self.mqtt.stop)
+        self.journal.close()
+        self.stopped.set()
+
+    # -- state and reporting ---------------------------------------------------------------
+
+    def state_doc(self) -> dict[str, Any]:
+        """The retained state document."""
+        now = self.clock.now()
+        position = self.machinery.position_mm()
+        return {
+            "state": self.machine.state.value,
+            "paused_from": self.machine.paused_from.value if self.machine.paused_from else None,
+            "cycle": self.cycle,
+            "cycle_day": self.schedule.day_of(now),
+            "action": self.status.action,
+            "plant": self.status.plant,
+            "gantry_mm": None if position is None else dict(zip("xyz", position, strict=True)),
+            "last_metrics": self.status.last_metrics,
+            "last_error": self.status.last_error,
+            "at": now.isoformat(timespec="seconds"),
+        }
+
+    def _publish_state(self) -> None:
+        if self.mqtt is not None:
+            self.mqtt.publish_state(self.state_doc())
+
+    def _event(self, event_type: str, **fields: Any) -> None:
+        doc = {"type": event_type, "cycle": self.cycle, "at": self.clock.now().isoformat(),
+               **fields}
+        log.info("event %s", doc)
+        if self.mqtt is not None:
+            self.mqtt.publish_event(doc)
+
+    def _error(self, source: str, message: str, day: int | None = None) -> None:
+        self.status.last_error = f"{source}: {message}"
+        if not self.journal.closed:
+            self.journal.record_error(source, message, self.cycle, day)
+        self._event("error", source=source, message=message, day=day)
+        self._publish_state()
+
+    def _on_transition(self, old: AppState, new: AppState, reason: str) -> None:
+        self._event("transition", old=old.value, new=new.value, reason=reason)
+        self._publish_state()
+
+    def _set_action(self, action: str | None, plant: str | None = None) -> None:
+        self.status.action, self.status.plant = action, plant
+        self._publish_state()
+
+    def _on_link_state(self, state: str) -> None:
+        if state == "e-stopped" and self.machine.state not in (AppState.ESTOPPED,
+                                                               AppState.STOPPING):
+            self._enter_estop("the firmware reported an e-stop")
+        elif state == "fault" and self.machine.state not in (AppState.FAULT, AppState.STOPPING):
+            self.machinery.emergency_stop()
+            self._cancel_action()
+            self.machine.to(AppState.FAULT, "the FarmBot link failed")
+            self._error("farmbot", "the link is in fault: check the cable and the board")
+
+    # -- commands --------------------------------------------------------------------------
+
+    def handle_command(self, name: str, payload: bytes) -> None:
+        """One MQTT command (called in the loop): validate, refuse with a reason, or act."""
+        if name == "estop":  # first, before parsing anything: the E goes out now
+            self.estop("estop command")
+        try:
+            command = parse_command(name, payload)
+        except CommandError as exc:
+            log.warning("malformed command %s: %s (payload %r)", name, exc, payload[:200])
+            self._reply(name, reply(name, "error", reason=str(exc)))
+            return
+        cid = command.id
+        if name == "estop":
+            self._reply(name, reply(name, "done", cid))
+            return
+        refusal = self.machine.refusal(name)
+        if refusal is None and name in ("prune", "irrigate", "capture") and \
+                self._action is not None and not self._action.done():
+            refusal = f"cannot trigger {name}: a scheduled {self.status.action or 'action'} " \
+                      "is running; wait until idle"
+        if refusal is not None:
+            log.info("command %s refused: %s", name, refusal)
+            self._reply(name, reply(name, "refused", cid, refusal))
+            return
+        if name == "pause":
+            self.pause()
+            self._reply(name, reply(name, "done", cid))
+        elif name == "resume":
+            self.resume()
+            self._reply(name, reply(name, "done", cid))
+        elif name == "unlock":
+            self._reply(name, reply(name, "accepted", cid))
+            self._spawn(name, cid, self.unlock())
+        elif name == "capture":
+            self._reply(name, reply(name, "accepted", cid))
+            self._spawn(name, cid, self._commanded(self._capture_action))
+        elif name == "irrigate":
+            assert isinstance(command, IrrigateCommand)
+            unknown = [p for p in command.plants or [] if p not in self._plant_ids()]
+            if unknown:
+                self._reply(name, reply(name, "error", cid, f"unknown plants: {unknown}"))
+                return
+            self._reply(name, reply(name, "accepted", cid))
+            self._spawn(name, cid, self._commanded(
+                lambda day: self.irrigate(day, command.plants, command.dose_ml, manual=True)))
+        elif name == "prune":
+            assert isinstance(command, PruneCommand)
+            if command.plant is not None and command.plant not in self._plant_ids():
+                self._reply(name, reply(name, "error", cid, f"unknown plant {command.plant!r}"))
+                return
+            self._reply(name, reply(name, "accepted", cid))
+            self._spawn(name, cid, self._commanded(
+                lambda day: self.prune_session(day, plant=command.plant, rate=command.rate,
+                                               tool=command.tool, manual=True)))
+
+    def _reply(self, name: str, doc: dict[str, Any]) -> None:
+        if self.mqtt is not None:
+            self.mqtt.reply(name, doc)
+
+    def _spawn(self, name: str, cid: str | None, coro: Any) -> None:
+        async def run() -> None:
+            try:
+                detail = await coro
+            except asyncio.CancelledError:
+                self._reply(name, reply(name, "failed", cid, "cancelled"))
+                raise
+            except Exception as exc:
+                log.exception("command %s failed", name)
+                self._reply(name, reply(name, "failed", cid, f"{type(exc).__name__}: {exc}"))
+                return
+            if isinstance(detail, dict) and detail.get("ok") is False:
+                self._reply(name, reply(name, "failed", cid, detail.get("reason"), detail))
+            else:
+                self._reply(name, reply(name, "done", cid,
+                                        detail=detail if isinstance(detail, dict) else None))
+
+        task = asyncio.create_task(run(), name=f"cmd-{name}")
+        self._spawned.add(task)
+        task.add_done_callback(self._spawned.discard)
+
+    def _commanded(self, action: Callable[[int], Any]) -> Any:
+        """Start a commanded action for today now; the coroutine awaiting its end."""
+        day = self.schedule.day_of(self.clock.now())
+        return self._await_action(self._begin(action(day)))
+
+    def _plant_ids(self) -> set[str]:
+        return {p.id for p in self.placement.plants}
+
+    # -- pause, resume, e-stop, unlock -----------------------------------------------------
+
+    def pause(self) -> None:
+        """Pause: the move of a cut in progress is aborted (`@`), the sequence makes itself
+        safe (blade off, tool up) and the cut is done again on resume (a cut between two
+        moves finishes first); a dose in progress is finished (a partial dose cannot be
+        topped up exactly);
+        the action then waits for resume."""
+        was = self.machine.state
+        self._resume.clear()
+        self.machine.to(AppState.PAUSED, "pause command")
+        if was == AppState.PRUNING and self._step is not None and not self._step.done():
+            self.machinery.abort_motion()
+
+    def resume(self) -> None:
+        """Carry on where the pause stopped."""
+        back = self.machine.paused_from or AppState.IDLE
+        self.machine.to(back, "resume command")
+        self._resume.set()
+
+    def estop(self, reason: str) -> None:
+        """E-stop now (the driver's `E`, GPIO safe), from any state; cancel the action."""
+        self.machinery.emergency_stop()
+        self._enter_estop(reason)
+
+    def _enter_estop(self, reason: str) -> None:
+        self._resume.set()
+        if self.machine.state != AppState.STOPPING:
+            self.machine.to(AppState.ESTOPPED, reason)
+        self._cancel_action()
+
+    def _cancel_action(self) -> None:
+        if self._action is not None and not self._action.done():
+            self._action.cancel()
+
+    async def unlock(self) -> dict[str, Any]:
+        """Clear the e-stop (F09) or a fault; idle again."""
+        await self.machinery.unlock()
+        self.machine.to(AppState.IDLE, "unlock command")
+        return {"ok": True}
+
+    async def _checkpoint(self) -> None:
+        """Wait while paused (an e-stop cancels the action, waiting or not)."""
+        await self._resume.wait()
+
+    # -- actions ---------------------------------------------------------------------------
+
+    def _begin(self, coro: Any) -> asyncio.Future[Any]:
+        """Make `coro` the one current action now (synchronously, so no other action can
+        start in between); RuntimeError when one is running."""
+        if self._action is not None and not self._action.done():
+            coro.close()
+            raise RuntimeError("another action is running")
+        action = asyncio.ensure_future(self._ending(coro))
+        self._action = action
+        return action
+
+    async def _ending(self, coro: Any) -> Any:
+        try:
+            return await coro
+        finally:
+            if self.machine.state == AppState.PAUSED:
+                self.machine.paused_from = AppState.IDLE  # finished while paused: resume idles
+            elif self.machine.state not in (AppState.ESTOPPED, AppState.FAULT,
+                                            AppState.STOPPING, AppState.IDLE):
+                self.machine.to(AppState.IDLE, "action ended")
+            self._set_action(None)
+
+    async def _run_action(self, coro: Any) -> Any:
+        """Run an action coroutine as the one current action (cancelled by e-stop / stop)."""
+        return await self._await_action(self._begin(coro))
+
+    async def _await_action(self, action: asyncio.Future[Any]) -> Any:
+        try:
+            return await asyncio.shield(action)
+        except asyncio.CancelledError:
+            if not action.done():
+                action.cancel()
+            raise
+
+    async def _tool_step(self, coro: Any) -> Any:
+        """Run one tool sequence; one that a pause aborted raises Paused (after the sequence
+        made itself safe); an e-stop or stop cancels the whole action."""
+        self._step = asyncio.ensure_future(coro)
+        try:
+            return await self._step
+        except (SequenceFailed, FarmbotError) as exc:
+            if self.machine.state == AppState.PAUSED:
+                raise Paused(str(exc)) from exc
+            raise
+        finally:
+            self._step = None
+
+    async def irrigate(self, day: int, plants: list[str] | None = None,
+                       dose_ml: float | None = None, *, manual: bool = False) -> dict[str, Any]:
+        """Water each plant its dose, one at a time, each journaled before and after."""
+        self.machine.to(AppState.IRRIGATING, "manual irrigation" if manual else
+                        f"scheduled irrigation of day {day}")
+        dose = dose_ml if dose_ml is not None else self.config.schedule.dose_ml
+        half = self.config.garden.half
+        chosen = [p for p in self.placement.plants if plants is None or p.id in plants]
+        action = "irrigate-manual" if manual else "irrigate"
+        stamp = self.clock.now().strftime("%H%M%S") if manual else None
+        centres = [p.seed_cm for p in chosen]
+        order = [chosen[i] for i in short_path((0.0, 0.0), centres)]
+        given, skipped, failed = [], [], []
+        for plant in order:
+            name = f"{action}@{stamp}" if stamp else action
+            key = action_key(self.cycle, day, plant.id, name)
+            status = self.journal.plan(key, self.cycle, day, plant.id, name, {"dose_ml": dose})
+            if status in ("done", "interrupted"):
+                skipped.append(plant.id)
+                continue
+            while True:
+                await self._checkpoint()
+                self._set_action("irrigating", plant.id)
+                self.journal.start(key)
+                try:
+                    record = await self._tool_step(self.machinery.irrigate(
+                        {plant.id: plant.seed_cm}, dose, half=half))
+                except Paused:
+                    self.journal.finish(key, "cancelled", error="paused")
+                    continue
+                except asyncio.CancelledError:
+                    self.journal.finish(key, "cancelled", error=self._why_cancelled())
+                    raise
+                except (SequenceFailed, ToolError, FarmbotError) as exc:
+                    result = exc.record.to_dict() if isinstance(exc, SequenceFailed) else None
+                    self.journal.finish(key, "failed", result, str(exc))
+                    self._error("irrigation", f"{plant.id}: {exc}", day)
+                    failed.append(plant.id)
+                    break
+                ml = sum(d.dose_ml for d in record.doses)
+                self.journal.finish(key, "done", record.to_dict())
+                self.journal.save_dose(key, self.cycle, day, plant.id, ml)
+                self._event("irrigated", day=day, plant=plant.id, dose_ml=ml, key=key)
+                given.append(plant.id)
+                break
+        return {"ok": not failed, "day": day, "watered": given, "skipped": skipped,
+                "failed": failed, "dose_ml": dose,
+                **({"reason": f"irrigation failed for {failed}"} if failed else {})}
+
+    async def _capture_action(self, day: int) -> dict[str, Any]:
+        self.machine.to(AppState.SENSING, "capture")
+        capture = await self.capture(day)
+        return {"ok": capture is not None, "day": day,
+                **({} if capture else {"reason": self.status.last_error})}
+
+    async def capture(self, day: int) -> Capture | None:
+        """One overhead capture, archived and journaled; None (reason recorded and published)
+        when the camera gives no fresh, valid image."""
+        self._set_action("capturing")
+        if self.twin is not None:
+            await self.worker.run("twin growth", self.twin.advance_to, day)
+        try:
+            capture = await self.camera.capture()
+        except CameraError as exc:
+            self._last_capture = None
+            self.journal.record_image(self.cycle, day, None, "refused", str(exc))
+            self._error("camera", str(exc), day)
+            return None
+        path = await self.worker.run("archive", self._archive, capture, day)
+        self.journal.record_image(self.cycle, day, str(path), "ok", None,
+                                  capture.taken_at.isoformat())
+        self._last_capture = (day, self.clock.now(), capture)
+        self._event("captured", day=day, path=str(path))
+        return capture
+
+    def _archive(self, capture: Capture, day: int) -> Path:
+        folder = self.config.data_path(self.config.camera.archive_dir) / \
+            f"c{self.cycle}" / f"d{day:03d}"
+        folder.mkdir(parents=True, exist_ok=True)
+        local = self.clock.now().astimezone(self.schedule.tz)
+        path = folder / f"{local:%H%M%S}{capture.suffix}"
+        if capture.encoded is not None:
+            tmp = path.with_suffix(path.suffix + ".part")
+            tmp.write_bytes(capture.encoded)
+            tmp.replace(path)
+        return path
+
+    async def estimate(self, day: int) -> GardenState | None:
+        """The day's state from a fresh capture (the hour's, if just taken); None with the
+        reason recorded and published when the image or the estimation fails."""
+        self.machine.to(AppState.SENSING, f"state estimation of day {day}")
+        capture = None
+        if self._last_capture is not None:
+            cday, at, cap = self._last_capture
+            if cday == day and (self.clock.now() - at).total_seconds() <= CAPTURE_REUSE_S:
+                capture = cap
+        if capture is None:
+            capture = await self.capture(day)
+        if capture is None:
+            self._event("estimation failed", day=day, reason=self.status.last_error)
+            return None
+        self._set_action("estimating")
+        try:
+            estimate = await self.worker.run("state estimation", self.estimator.estimate,
+                                             capture, day)
+        except (EstimationError, ValueError) as exc:
+            self._error("estimation", str(exc), day)
+            self._event("estimation failed", day=day, reason=str(exc))
+            return None
+        self.journal.save_state(self.cycle, day, estimate.state.to_dict(),
+                                self.config.perception.segmentation)
+        self.journal.save_track(self.cycle, day, estimate.tracker_output)
+        metrics = {"coverage": round(float(estimate.metrics.coverage), 4),
+                   "diversity": round(float(estimate.metrics.diversity), 4)}
+        self.status.last_metrics = {"day": day, **metrics}
+        self._event("state estimated", day=day, **metrics)
+        return estimate.state
+
+    def _state_of(self, day: int) -> GardenState | None:
+        found = self.journal.latest_state(self.cycle)
+        if found is None or found[0] != day:
+            return None
+        return GardenState.from_dict(found[1])
+
+    async def prune_session(self, day: int, *, plant: str | None = None,
+                            rate: float | None = None, tool: str | None = None,
+                            manual: bool = False) -> dict[str, Any]:
+        """Sensing (the day's state, estimated now if missing), planning, then each cut:
+        choose point, move, measure, cut, verify. Finished cuts are never repeated."""
+        tool = tool or self.config.garden.tool
+        action = "prune-manual" if manual else "prune"
+        planned = [] if manual else self._planned(day, action)
+        if not planned:
+            state = self._state_of(day)
+            if state is None:
+                state = await self.estimate(day)
+            if state is None:
+                return {"ok": False, "day": day, "reason": f"no state for day {day}: "
+                        f"{self.status.last_error}"}
+            self.machine.to(AppState.PLANNING, f"planning the prunes of day {day}")
+            self._set_action("planning")
+            if plant is not None:
+                one = plan_one(state, plant, rate or 0.15, "prune command")
+                planned = [one] if one else []
+            else:
+                planned = await self.worker.run("planning", plan_session, state,
+                                                self.config.garden.policy, self.params, day)
+            stamp = self.clock.now().strftime("%H%M%S") if manual else None
+            name = f"{action}@{stamp}" if stamp else action
+            for cut in planned:
+                self.journal.plan(action_key(self.cycle, day, cut.plant, name), self.cycle, day,
+                                  cut.plant, name, {**cut.to_dict(), "tool": tool})
+            self._event("prunes planned", day=day, plants=[c.plant for c in planned])
+            keys = [action_key(self.cycle, day, c.plant, name) for c in planned]
+        else:
+            keys = [action_key(self.cycle, day, c.plant, action) for c in planned]
+        self.machine.to(AppState.PRUNING, f"pruning {len(planned)} plants on day {day}")
+        done, failed, skipped = [], [], []
+        for cut, key in zip(planned, keys, strict=True):
+            if self.journal.is_done(key):
+                skipped.append(cut.plant)
+                continue
+            outcome = await self._prune_one(day, cut, key, tool)
+            (done if outcome else failed).append(cut.plant)
+        self._event("prune session", day=day, pruned=done, failed=failed, skipped=skipped)
+        return {"ok": not failed, "day": day, "pruned": done, "failed": failed,
+                "skipped": skipped, **({"reason": f"cuts failed: {failed}"} if failed else {})}
+
+    def _planned(self, day: int, action: str) -> list[PlannedPrune]:
+        rows = [r for r in self.journal.actions(self.cycle, day, action) if r.plan]
+        return [PlannedPrune.from_dict(r.plan) for r in rows if r.plan is not None]
+
+    async def _prune_one(self, day: int, cut: PlannedPrune, key: str, tool: str) -> bool:
+        half = self.config.garden.half
+        while True:
+            await self._checkpoint()
+            self._set_action("pruning", cut.plant)
+            self.journal.start(key)
+            try:
+                record = await self._tool_step(self.machinery.prune(
+                    cut.center_cm, cut.point_cm, tool, half=half))
+            except Paused:
+                self.journal.finish(key, "cancelled", error="paused: the step was aborted")
+                self._event("prune paused", day=day, plant=cut.plant, key=key)
+                continue
+            except asyncio.CancelledError:
+                self.journal.finish(key, "cancelled", error=self._why_cancelled())
+                raise
+            except (SequenceFailed, ToolError, FarmbotError) as exc:
+                result = exc.record.to_dict() if isinstance(exc, SequenceFailed) else None
+                self.journal.finish(key, "failed", result, str(exc))
+                if result is not None:
+                    self.journal.save_prune(key, self.cycle, day, cut.plant, "failed", result)
+                self._error("prune", f"{cut.plant}: {exc}", day)
+                return False
+            verified = record.outcome == "done" and any(
+                s.name == "lower" and s.ok for s in record.steps)
+            doc = record.to_dict()
+            if not verified:
+                self.journal.finish(key, "failed", doc, "the cut could not be verified")
+                self.journal.save_prune(key, self.cycle, day, cut.plant, "unverified", doc)
+                self._error("prune", f"{cut.plant}: the cut could not be verified", day)
+                return False
+            self.journal.finish(key, "done", doc)
+            self.journal.save_prune(key, self.cycle, day, cut.plant, "done", doc)
+            if self.twin is not None:
+                self.twin.cut(cut.plant, cut.rate)
+            self._event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
+                        point_cm=list(cut.point_cm), rate=cut.rate,
+                        depth_cm=record.depth_cm, duration_s=round(record.duration_s, 3))
+            return True
+
+    def _why_cancelled(self) -> str:
+        state = self.machine.state
+        return {AppState.ESTOPPED: "e-stopped", AppState.STOPPING: "service stopping",
+                AppState.FAULT: "fault"}.get(state, "cancelled")
+
+    # -- the schedule ----------------------------------------------------------------------
+
+    def _record_missed(self, now: dt.datetime) -> None:
+        """Every past task of the cycle never run (the Pi was off) is recorded as missed."""
+        start = self.schedule.local(0, dt.time(0, 0)) - dt.timedelta(seconds=1)
+        for task in self.schedule.between(start, now):
+            if task.kind == "capture" or not self.schedule.is_late(task, now):
+                continue
+            if self.journal.task_status(self.cycle, task.key) is None:
+                self._missed(task, "the service was not running")
+
+    def _missed(self, task: Occurrence, reason: str) -> None:
+        log.warning("task %s missed: %s", task.key, reason)
+        self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "missed",
+                              reason)
+        self._event("missed", task=task.key, day=task.day, kind=task.kind, reason=reason)
+
+    async def _scheduler(self) -> None:
+        cursor = self.clock.now()
+        # tasks of the grace period before the start (a restart after a short outage) run
+        # now; a past hourly capture does not (the next one comes within the hour)
+        grace = dt.timedelta(minutes=self.config.schedule.grace_min)
+        backlog = [t for t in self.schedule.between(cursor - grace, cursor)
+                   if t.kind != "capture"
+                   and self.journal.task_status(self.cycle, t.key) not in ("done", "missed")]
+        for task in sorted(backlog):
+            await self._run_task(task)
+        while True:
+            nxt = self.schedule.next_after(cursor)
+            if nxt is None:
+                log.info("the cycle is over: no more scheduled tasks")
+                self._event("cycle over", day=self.schedule.day_of(cursor))
+                return
+            await self.clock.sleep_until(nxt.at)
+            now = self.clock.now()
+            due = self.schedule.between(cursor, now)
+            cursor = now
+            captures = [t for t in due if t.kind == "capture"]
+            for task in due:
+                if task.kind == "capture" and task is not captures[-1]:
+                    continue  # only the newest hourly capture of a backlog
+                await self._run_task(task)
+
+    async def _run_task(self, task: Occurrence) -> None:
+        if self.journal.task_status(self.cycle, task.key) in ("done", "missed"):
+            return
+        while True:
+            now = self.clock.now()
+            if self.schedule.is_late(task, now):
+                self._missed(task, f"not run in time (state {self.machine.state})")
+                return
+            if self.machine.state == AppState.IDLE and (self._action is None
+                                                        or self._action.done()):
+                break
+            deadline = task.at + dt.timedelta(minutes=self.config.schedule.grace_min)
+            await self.clock.sleep_until(min(deadline, now + dt.timedelta(seconds=60)))
+            await asyncio.sleep(0.05)
+        self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "running")
+        try:
+            if task.kind == "irrigate":
+                result = await self._run_action(self.irrigate(task.day))
+                ok, reason = result["ok"], result.get("reason")
+            elif task.kind == "capture":
+                result = await self._run_action(self._capture_action(task.day))
+                ok, reason = result["ok"], result.get("reason")
+            elif task.kind == "estimate":
+                state = await self._run_action(self._estimate_action(task.day))
+                ok, reason = state is not None, None if state else self.status.last_error
+            else:
+                result = await self._run_action(self.prune_session(task.day))
+                ok, reason = result["ok"], result.get("reason")
+        except asyncio.CancelledError:
+            if self.machine.state == AppState.STOPPING:
+                raise
+            self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "failed",
+                                  self._why_cancelled())
+            return
+        except Exception as exc:
+            log.exception("task %s failed", task.key)
+            self._error("schedule", f"{task.key}: {type(exc).__name__}: {exc}", task.day)
+            self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "failed",
+                                  str(exc))
+            return
+        self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at,
+                              "done" if ok else "failed", reason)
+        if task.kind == "prune" or (task.kind == "estimate"
+                                    and not self.schedule.is_prune_day(task.day)):
+            self._day_summary(task.day)
+
+    async def _estimate_action(self, day: int) -> GardenState | None:
+        return await self.estimate(day)
+
+    def _day_summary(self, day: int) -> None:
+        doses = [r for r in self.journal.rows("doses", self.cycle, day)]
+        prunes = [r for r in self.journal.rows("prunes", self.cycle, day)]
+        tasks = {r["key"]: r["status"] for r in self.journal.rows("tasks", self.cycle)
+                 if r["day"] == day}
+        self._event("day summary", day=day, date=self.schedule.date_of(day).isoformat(),
+                    water_ml=sum(r["dose_ml"] for r in doses),
+                    prunes=sum(1 for r in prunes if r["outcome"] == "done"),
+                    metrics=self.status.last_metrics, tasks=tasks)
+
+    def _restore_tracker(self) -> None:
+        found = self.journal.latest_state(self.cycle)
+        if found is None:
+            return
+        try:
+            self.estimator.restore(GardenState.from_dict(found[1]))
+            log.info("tracking continues from the journaled state of day %d", found[0])
+        except Exception as exc:
+            self._error("journal", f"cannot restore the state of day {found[0]}: {exc}")
+
+    # -- health ----------------------------------------------------------------------------
+
+    async def _health(self) -> None:
+        """Watch the loop and the worker; ping the systemd watchdog while healthy."""
+        tick_s = self.config.service.loop_tick_s
+        loop = asyncio.get_running_loop()
+        while True:
+            before = loop.time()
+            await asyncio.sleep(tick_s)
+            lag_s = loop.time() - before - tick_s
+            busy = self.worker.busy_for_s()
+            if busy is not None and busy[1] > self.config.service.worker_stuck_s:
+                if not self._stuck_reported:
+                    self._stuck_reported = True
+                    message = (f"worker job {busy[0]!r} has run {busy[1]:.0f} s (more than "
+                               f"{self.config.service.worker_stuck_s:.0f} s): stuck")
+                    log.error(message)
+                    self._error("worker", message)
+                self.healthy = False
+            else:
+                self._stuck_reported = False
+                self.healthy = True
+            if lag_s > max(1.0, 5 * tick_s):
+                log.warning("the event loop was blocked for %.1f s", lag_s)
+            if self.healthy:
+                self.notify("WATCHDOG=1")
+

@@ -1,0 +1,106 @@
+"""`polyprune run | check-config | journal`: the service and its companions.
+
+    polyprune run --config FILE [--sim-start ISO --sim-rate R]
+    polyprune check-config FILE                  exit 0 when valid, else the errors, exit 2
+    polyprune journal list (--config FILE | --db FILE) [--table T] [--day N]
+    polyprune journal export (--config FILE | --db FILE) --table T --format csv|json [-o OUT]
+
+`--sim-start` / `--sim-rate` run the service on a simulated clock (from that time, R
+simulated seconds per real second): the digital-twin demo and the tests use them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import datetime as dt
+import json
+import sys
+from pathlib import Path
+
+from edge.app.clock import SimClock
+from edge.app.config import load_config
+from edge.app.journal import TABLES, Journal
+from edge.errors import UserError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add run, check-config and journal."""
+    run = subparsers.add_parser("run", help="run the garden service",
+                                description="run the garden service (systemd: Type=notify)")
+    run.add_argument("--config", required=True, type=Path, help="the TOML configuration")
+    run.add_argument("--sim-start", help="simulated clock start (ISO 8601 with a zone)")
+    run.add_argument("--sim-rate", type=float, default=1.0,
+                     help="simulated seconds per real second (with --sim-start)")
+    run.set_defaults(func=_run)
+
+    check = subparsers.add_parser("check-config", help="validate a configuration file")
+    check.add_argument("file", type=Path)
+    check.set_defaults(func=_check)
+
+    journal = subparsers.add_parser("journal", help="list and export the garden journal")
+    sub = journal.add_subparsers(dest="journal_command", required=True,
+                                 parser_class=type(journal))
+    for name in ("list", "export"):
+        p = sub.add_parser(name, help=f"{name} journal rows")
+        where = p.add_mutually_exclusive_group(required=True)
+        where.add_argument("--config", type=Path, help="find the journal from the config")
+        where.add_argument("--db", type=Path, help="the journal file")
+        p.add_argument("--table", choices=TABLES, required=name == "export")
+        p.add_argument("--cycle", type=int)
+        p.add_argument("--day", type=int)
+        if name == "export":
+            p.add_argument("--format", choices=("csv", "json"), default="csv")
+            p.add_argument("-o", "--output", type=Path, help="file (default: stdout)")
+        p.set_defaults(func=_journal)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from edge.app.service import run_service
+
+    config = load_config(args.config)
+    if args.sim_start:
+        try:
+            start = dt.datetime.fromisoformat(args.sim_start)
+        except ValueError:
+            raise UserError(f"--sim-start: not an ISO 8601 time: {args.sim_start!r}") from None
+        if start.tzinfo is None:
+            raise UserError("--sim-start needs a time zone (e.g. 2026-05-01T08:59:00+02:00)")
+        if args.sim_rate < 0:
+            raise UserError("--sim-rate must be >= 0")
+
+        async def main() -> int:
+            return await run_service(config, clock=SimClock(start, args.sim_rate),
+                                     base_dir=args.config.parent)
+
+        return asyncio.run(main())
+    return asyncio.run(run_service(config, base_dir=args.config.parent))
+
+
+def _check(args: argparse.Namespace) -> int:
+    config = load_config(args.file)
+    print(f"{args.file}: ok (garden {config.garden.id}, cycle {config.garden.cycle} from "
+          f"{config.garden.cycle_start}, farmbot {config.hardware.farmbot}, camera "
+          f"{config.camera.source})")
+    return 0
+
+
+def _journal(args: argparse.Namespace) -> int:
+    path = args.db if args.db is not None else load_config(args.config).journal_path
+    if not path.is_file():
+        raise UserError(f"no journal at {path}")
+    with Journal(path) as journal:
+        if args.journal_command == "list":
+            if args.table is None:
+                for table, count in journal.counts():
+                    print(f"{table:8s} {count}")
+                return 0
+            for row in journal.rows(args.table, args.cycle, args.day):
+                print(json.dumps(row, default=str))
+            return 0
+        text = journal.export(args.table, args.format, args.cycle, args.day)
+    if args.output is None:
+        sys.stdout.write(text)
+    else:
+        args.output.write_text(text)
+    return 0

@@ -1,0 +1,93 @@
+"""MQTT commands (`<prefix>/<garden>/cmd/<name>`) and their replies, validated with pydantic.
+
+A payload is empty or a JSON object. Every command may carry an `id` (echoed in its
+replies). Replies go to `.../cmd/<name>/result`:
+
+    {"command": "prune", "id": "42", "status": "accepted"}
+    {"command": "prune", "id": "42", "status": "done", "detail": {...}}
+    {"command": "prune", "status": "refused", "reason": "cannot trigger prune while e-stopped"}
+    {"command": "prune", "status": "error", "reason": "plant: ..."}   (malformed)
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from edge.app.config import format_errors
+
+
+class _Command(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: str | None = Field(None, max_length=64, description="echoed in the replies")
+
+
+class PruneCommand(_Command):
+    """Prune now: the policy's plants, or only `plant` (by `rate`, cut fraction of radius)."""
+
+    plant: str | None = Field(None, min_length=1, max_length=64)
+    rate: float | None = Field(None, gt=0, lt=1)
+    tool: Literal["rotary", "shears"] | None = None
+
+
+class IrrigateCommand(_Command):
+    """Water now: every plant, or only `plants`, with `dose_ml` each (default: schedule's)."""
+
+    plants: list[str] | None = Field(None, min_length=1, max_length=200)
+    dose_ml: float | None = Field(None, gt=0, le=5000)
+
+
+class PlainCommand(_Command):
+    """pause, resume, estop, unlock, capture: no arguments."""
+
+
+MODELS: dict[str, type[_Command]] = {
+    "prune": PruneCommand,
+    "irrigate": IrrigateCommand,
+    "pause": PlainCommand,
+    "resume": PlainCommand,
+    "estop": PlainCommand,
+    "unlock": PlainCommand,
+    "capture": PlainCommand,
+}
+
+
+class CommandError(ValueError):
+    """A malformed command; the message says what is wrong."""
+
+
+def parse_command(name: str, payload: bytes) -> _Command:
+    """The validated command `name` from its payload; CommandError for a bad one."""
+    model = MODELS.get(name)
+    if model is None:
+        raise CommandError(f"unknown command {name!r} (commands: {', '.join(MODELS)})")
+    text = payload.decode("utf-8", errors="replace").strip()
+    if not text:
+        doc: Any = {}
+    else:
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise CommandError(f"payload is not JSON ({exc.msg} at column {exc.colno})") from None
+    if not isinstance(doc, dict):
+        raise CommandError("payload must be a JSON object (or empty)")
+    try:
+        return model.model_validate(doc)
+    except ValidationError as exc:
+        raise CommandError(format_errors(exc, name).replace("\n", "; ")) from None
+
+
+def reply(name: str, status: str, command_id: str | None = None, reason: str | None = None,
+          detail: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A reply document (status: accepted, refused, done, failed, error)."""
+    doc: dict[str, Any] = {"command": name, "status": status}
+    if command_id is not None:
+        doc["id"] = command_id
+    if reason is not None:
+        doc["reason"] = reason
+    if detail is not None:
+        doc["detail"] = detail
+    return doc

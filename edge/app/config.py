@@ -1,0 +1,316 @@
+"""The service's configuration: one TOML file, validated by pydantic (`extra="forbid"`).
+
+Every number has a unit in its name and bounds; an error names the file and the key path
+(`mqtt.port: Input should be less than or equal to 65535`). Secrets never need to be in the
+file: the environment overrides them, and systemd credentials are read too:
+
+    POLYPRUNE_MQTT_USERNAME, POLYPRUNE_MQTT_PASSWORD        (environment)
+    $CREDENTIALS_DIRECTORY/mqtt_password                    (systemd LoadCredential=)
+    POLYPRUNE_CAMERA_PASSWORD                               (HTTP camera basic auth)
+
+Relative paths (journal, image archive, model) are relative to `service.data_dir`.
+See `deploy/config.example.toml` for every section with its defaults.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import re
+import tomllib
+import zoneinfo
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from drivers.tools.config import ToolsConfig
+from edge.errors import UserError
+
+ENV_PREFIX = "POLYPRUNE_"
+TOPIC_PART = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GardenConfig(_Model):
+    """The garden: which cycle, when it started, what was sown where, which tool cuts."""
+
+    id: str = Field("garden", min_length=1, max_length=64,
+                    description="garden id in MQTT topics and the journal")
+    cycle: int = Field(1, ge=1, le=10_000, description="cycle number (idempotency keys)")
+    cycle_start: dt.date = Field(description="day 0 of the cycle (seeding), local date")
+    cycle_days: int = Field(60, ge=1, le=366, description="length of the cycle, days")
+    timezone: str = Field("UTC", description="IANA time zone of the garden")
+    placement: str = Field("paper-20", description="seed placement: a packaged name or a "
+                                                   "JSON file path")
+    half: str = Field("left", description="bed half (a key of tools.halves)")
+    tool: Literal["rotary", "shears"] = "rotary"
+    policy: Literal["none", "analytic", "search"] = "analytic"
+    parameters: str = Field("calibrated", description="simulator parameter set name or path")
+
+    @field_validator("id")
+    @classmethod
+    def _topic_safe(cls, value: str) -> str:
+        if not TOPIC_PART.match(value):
+            raise ValueError("use letters, digits, '_' and '-' only (it is an MQTT topic level)")
+        return value
+
+    @field_validator("timezone")
+    @classmethod
+    def _zone(cls, value: str) -> str:
+        try:
+            zoneinfo.ZoneInfo(value)
+        except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+            raise ValueError(f"unknown time zone {value!r} (use an IANA name such as "
+                             "'Europe/Berlin')") from None
+        return value
+
+    @property
+    def tz(self) -> zoneinfo.ZoneInfo:
+        """The garden's time zone."""
+        return zoneinfo.ZoneInfo(self.timezone)
+
+
+class ScheduleConfig(_Model):
+    """The daily routine (the seed paper's defaults), local times of the garden."""
+
+    irrigation_time: dt.time = Field(dt.time(9, 0), description="daily irrigation, local time")
+    dose_ml: float = Field(200.0, gt=0, le=5000, description="water per plant and day, mL")
+    capture_every_min: int = Field(60, ge=1, le=1440, description="overhead capture period")
+    estimate_time: dt.time = Field(dt.time(19, 0), description="state estimation, local time")
+    prune_time: dt.time = Field(dt.time(19, 30), description="pruning on prune days, local")
+    prune_first_day: int = Field(30, ge=0, le=366, description="first prune day of the cycle")
+    prune_every_days: int = Field(5, ge=1, le=366, description="days between prune sessions")
+    grace_min: int = Field(120, ge=1, le=1440,
+                           description="a task later than this after its time is missed")
+
+    @model_validator(mode="after")
+    def _order(self) -> ScheduleConfig:
+        if self.prune_time <= self.estimate_time:
+            raise ValueError("prune_time must be after estimate_time (pruning needs the "
+                             "day's state)")
+        return self
+
+
+class TlsConfig(_Model):
+    """TLS to the broker: CA file, optional client certificate and key (paths)."""
+
+    ca_file: Path | None = None
+    cert_file: Path | None = None
+    key_file: Path | None = None
+
+    @model_validator(mode="after")
+    def _pair(self) -> TlsConfig:
+        if (self.cert_file is None) != (self.key_file is None):
+            raise ValueError("cert_file and key_file go together")
+        return self
+
+
+class MqttConfig(_Model):
+    """The broker and the topics: `<prefix>/<garden id>/...`."""
+
+    enabled: bool = True
+    host: str = Field("localhost", min_length=1)
+    port: int = Field(1883, ge=1, le=65535)
+    prefix: str = Field("polyprune", min_length=1, max_length=64)
+    client_id: str | None = Field(None, max_length=128, description="default: polyprune-<id>")
+    username: str | None = None
+    password: str | None = Field(None, description="prefer POLYPRUNE_MQTT_PASSWORD")
+    tls: TlsConfig | None = None
+    keepalive_s: int = Field(30, ge=5, le=3600)
+    reconnect_min_s: float = Field(1.0, gt=0, le=60)
+    reconnect_max_s: float = Field(60.0, gt=0, le=3600)
+    discovery: bool = True
+    discovery_prefix: str = Field("homeassistant", min_length=1)
+
+    @field_validator("prefix")
+    @classmethod
+    def _prefix(cls, value: str) -> str:
+        if any(not TOPIC_PART.match(part) for part in value.split("/")):
+            raise ValueError("topic levels of letters, digits, '_' and '-', separated by '/'")
+        return value
+
+    @model_validator(mode="after")
+    def _backoff(self) -> MqttConfig:
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be >= reconnect_min_s")
+        return self
+
+
+class HardwareConfig(_Model):
+    """Which FarmBot and which GPIO: real ones or the emulated twin."""
+
+    farmbot: str = Field("emulator", description="serial:///dev/... or 'emulator'")
+    gpio: Literal["lgpio", "mock"] = "mock"
+    time_scale: float = Field(1.0, gt=0, le=10_000,
+                              description="firmware clock speed-up (emulator only)")
+    x_max_mm: float = Field(2900.0, gt=0, le=10_000)
+    y_max_mm: float = Field(1400.0, gt=0, le=10_000)
+    z_soil_mm: float = Field(-450.0, ge=-2000, lt=0)
+    z_safe_mm: float = Field(0.0, ge=-2000, le=0)
+    home_at_start: bool = True
+    canopy_cm: float = Field(30.0, gt=0, le=200,
+                             description="emulator: what the depth sensor sees, cm")
+
+    @field_validator("farmbot")
+    @classmethod
+    def _port(cls, value: str) -> str:
+        if value != "emulator" and not value.startswith("serial:///"):
+            raise ValueError("use 'emulator' or serial:///dev/... (e.g. serial:///dev/ttyACM0)")
+        return value
+
+    @model_validator(mode="after")
+    def _z(self) -> HardwareConfig:
+        if self.z_soil_mm >= self.z_safe_mm:
+            raise ValueError("z_soil_mm must be below z_safe_mm")
+        return self
+
+
+class CameraConfig(_Model):
+    """The overhead camera: http(s)://..., dir:/path, opencv:N or twin."""
+
+    source: str = "twin"
+    timeout_s: float = Field(10.0, gt=0, le=300)
+    max_age_s: float = Field(900.0, gt=0, le=86_400, description="older images are stale")
+    username: str | None = None
+    password: str | None = Field(None, description="prefer POLYPRUNE_CAMERA_PASSWORD")
+    archive_dir: Path = Field(Path("images"), description="captures are kept here")
+    px_per_cm: float = Field(4.0, gt=0, le=50, description="image scale on the bed, px/cm")
+    twin_px_per_cm: float = Field(4.0, gt=0, le=50, description="twin render scale, px/cm")
+
+    @field_validator("source")
+    @classmethod
+    def _source(cls, value: str) -> str:
+        ok = (value.startswith(("http://", "https://")) or value == "twin"
+              or (value.startswith("dir:") and len(value) > 4)
+              or (value.startswith("opencv:") and len(value) > 7))
+        if not ok:
+            raise ValueError("use http://..., dir:/path, opencv:N or twin")
+        return value
+
+
+class PerceptionConfig(_Model):
+    """How a capture becomes a GardenState: segmentation, then bounding-disk tracking.
+
+    `segmentation = "onnx"` runs the exported model (`model`); `"twin-truth"` takes the
+    twin camera's exact label map (only with camera.source = "twin").
+    """
+
+    segmentation: Literal["onnx", "twin-truth"] = "twin-truth"
+    model: Path = Path("models/segmentation.onnx")
+    tracker: Literal["bfs", "kmeans", "mixed"] = "mixed"
+
+
+class ServiceConfig(_Model):
+    """Where the service keeps its data, and how it watches its worker."""
+
+    data_dir: Path = Field(Path("/var/lib/polyprune"), description="journal, images")
+    journal: Path = Field(Path("journal.sqlite"), description="relative to data_dir")
+    worker_stuck_s: float = Field(900.0, gt=0, le=86_400,
+                                  description="a worker job longer than this is stuck")
+    loop_tick_s: float = Field(1.0, gt=0, le=60, description="health check period, s")
+
+
+class AppConfig(_Model):
+    """The whole file."""
+
+    garden: GardenConfig
+    schedule: ScheduleConfig = ScheduleConfig()
+    mqtt: MqttConfig = MqttConfig()
+    hardware: HardwareConfig = HardwareConfig()
+    tools: ToolsConfig = ToolsConfig()
+    camera: CameraConfig = CameraConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    service: ServiceConfig = ServiceConfig()
+
+    @model_validator(mode="after")
+    def _cross(self) -> AppConfig:
+        if self.garden.half not in self.tools.halves:
+            raise ValueError(f"garden.half {self.garden.half!r} is not one of tools.halves "
+                             f"({sorted(self.tools.halves)})")
+        if self.perception.segmentation == "twin-truth" and self.camera.source != "twin":
+            raise ValueError("perception.segmentation 'twin-truth' needs camera.source 'twin'")
+        if self.schedule.prune_first_day >= self.garden.cycle_days:
+            raise ValueError("schedule.prune_first_day must lie inside the cycle "
+                             "(below garden.cycle_days)")
+        return self
+
+    def data_path(self, path: Path) -> Path:
+        """`path` under service.data_dir unless absolute."""
+        return path if path.is_absolute() else self.service.data_dir / path
+
+    @property
+    def journal_path(self) -> Path:
+        """The journal's file."""
+        return self.data_path(self.service.journal)
+
+
+def format_errors(exc: ValidationError, where: str) -> str:
+    """One line per problem: `where: key.path: message`."""
+    lines = []
+    for err in exc.errors():
+        path = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        message = err["msg"].removeprefix("Value error, ")
+        lines.append(f"{where}: {path}: {message}")
+    return "\n".join(lines)
+
+
+def _secret(env: Mapping[str, str], name: str, credential: str) -> str | None:
+    if env.get(ENV_PREFIX + name):
+        return env[ENV_PREFIX + name]
+    folder = env.get("CREDENTIALS_DIRECTORY")
+    if folder:
+        path = Path(folder) / credential
+        if path.is_file():
+            return path.read_text().strip()
+    return None
+
+
+def apply_environment(doc: dict[str, Any], env: Mapping[str, str]) -> dict[str, Any]:
+    """The document with secrets from the environment / systemd credentials put in."""
+    doc = {key: dict(value) if isinstance(value, dict) else value for key, value in doc.items()}
+    mqtt = doc.setdefault("mqtt", {})
+    camera = doc.setdefault("camera", {})
+    if not isinstance(mqtt, dict) or not isinstance(camera, dict):
+        return doc
+    for section, key, name, credential in (
+        (mqtt, "username", "MQTT_USERNAME", "mqtt_username"),
+        (mqtt, "password", "MQTT_PASSWORD", "mqtt_password"),
+        (camera, "password", "CAMERA_PASSWORD", "camera_password"),
+    ):
+        value = _secret(env, name, credential)
+        if value is not None:
+            section[key] = value
+    if env.get(ENV_PREFIX + "MQTT_HOST"):
+        mqtt["host"] = env[ENV_PREFIX + "MQTT_HOST"]
+    if env.get(ENV_PREFIX + "MQTT_PORT"):
+        mqtt["port"] = env[ENV_PREFIX + "MQTT_PORT"]
+    return doc
+
+
+def parse_config(doc: Mapping[str, Any], where: str = "config",
+                 env: Mapping[str, str] | None = None) -> AppConfig:
+    """An AppConfig from a TOML document; UserError listing every problem with its key path."""
+    data = apply_environment(dict(doc), os.environ if env is None else env)
+    try:
+        return AppConfig.model_validate(data)
+    except ValidationError as exc:
+        raise UserError(format_errors(exc, where)) from None
+
+
+def load_config(path: str | Path, env: Mapping[str, str] | None = None) -> AppConfig:
+    """Read and validate the TOML file at `path` (UserError naming file and key path)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"cannot read config file {path}: {exc.strerror}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML ({exc})") from None
+    return parse_config(doc, str(path), env)

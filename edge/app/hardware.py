@@ -1,0 +1,196 @@
+"""The hardware the service drives, built from configuration: a FarmBot (a board on a serial
+port, or the firmware emulator on a pty), its gantry, and the tools (`drivers.tools.ToolKit`,
+GPIO parts through gpiozero's `lgpio` or `mock` pin factory).
+
+`Hardware` is what `GardenApp` talks to (the `Machinery` protocol): `prune()`, `irrigate()`,
+`emergency_stop()` (the firmware's `E` at once, GPIO outputs safe), `unlock()`, `position_mm()`
+and `close()` (blades off, water off, tools stowed, link closed). edge never imports a
+hardware library: everything here goes through drivers' interfaces.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+from drivers.farmbot import params as P
+from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator
+from drivers.farmbot.gantry import Gantry, GantryLimits
+from drivers.farmbot.link import FarmbotLink, LinkConfig
+from drivers.farmbot.pty_server import PtyServer
+from drivers.tools.config import ToolsConfig
+from drivers.tools.depth import DepthCalibration
+from drivers.tools.emulation import RackTwin, attach_depth_sensor
+from drivers.tools.records import IrrigationRecord, PruneRecord
+from drivers.tools.toolkit import ToolKit, firmware_parameters
+from edge.app.config import AppConfig
+
+log = logging.getLogger(__name__)
+
+
+class Machinery(Protocol):
+    """What the application asks of the machine (gantry + tools)."""
+
+    async def prune(self, plant_center_cm: Sequence[float], point_cm: Sequence[float],
+                    tool: str, *, half: str) -> PruneRecord:
+        """One cut (see ToolKit.prune); SequenceFailed with the record when a step fails."""
+        ...
+
+    async def irrigate(self, plants: Mapping[str, Sequence[float]], dose_ml: float, *,
+                       half: str) -> IrrigationRecord:
+        """Water `plants` (id -> centre cm) with `dose_ml` each."""
+        ...
+
+    def emergency_stop(self) -> None:
+        """E-stop now (synchronous, never waits)."""
+        ...
+
+    async def unlock(self) -> None:
+        """Clear the e-stop; re-home if the position was lost."""
+        ...
+
+    def abort_motion(self) -> None:
+        """Abort the move in progress (the sequence then fails and makes itself safe)."""
+        ...
+
+    def position_mm(self) -> tuple[float, float, float] | None:
+        """The gantry's last known position (x, y, z) mm."""
+        ...
+
+    def on_link_state(self, listener: Callable[[str], None]) -> None:
+        """Call `listener(state name)` when the link changes state."""
+        ...
+
+    async def close(self) -> None:
+        """Everything safe, then released (idempotent)."""
+        ...
+
+
+def tools_config(config: AppConfig) -> ToolsConfig:
+    """The tools' configuration with the pin factory the hardware section names."""
+    return config.tools.model_copy(update={"gpio_factory": config.hardware.gpio})
+
+
+class Hardware:
+    """The FarmBot and the tools of `config` (call `await start()` first)."""
+
+    def __init__(self, config: AppConfig, *, link_overrides: Mapping[str, Any] | None = None,
+                 pin_factory: Any = None) -> None:
+        self.config = config
+        self.tools_config = tools_config(config)
+        self.link_overrides = dict(link_overrides or {})
+        self.pin_factory = pin_factory
+        self.emulator: FirmwareEmulator | None = None
+        self.server: PtyServer | None = None
+        self.rack_twin: RackTwin | None = None
+        self.link: FarmbotLink | None = None
+        self.gantry: Gantry | None = None
+        self.tools: ToolKit | None = None
+        self._unwire: list[Callable[[], None]] = []
+        self._closed = False
+
+    @property
+    def emulated(self) -> bool:
+        """Whether the FarmBot is the firmware emulator."""
+        return self.config.hardware.farmbot == "emulator"
+
+    async def start(self, link_path: Path | None = None) -> None:
+        """Open the link (the emulator first when configured), home, prepare the tools."""
+        hw = self.config.hardware
+        port = hw.farmbot
+        if self.emulated:
+            self.emulator = EmulatorOptions(time_scale=hw.time_scale).build()
+            self.server = PtyServer(self.emulator, link_path=link_path)
+            await self.server.start()
+            port = f"serial://{self.server.path}"
+            self.rack_twin = RackTwin(self.emulator, self.tools_config.slots(),
+                                      verification_pin=self.tools_config.tool_verification_pin)
+        parameters = {**P.GENESIS_ENCODERS, **firmware_parameters(self.tools_config)}
+        options: dict[str, Any] = {
+            "parameters": parameters,
+            "home_at_start": ("z", "y", "x") if hw.home_at_start else (),
+            "time_scale": hw.time_scale if self.emulated else 1.0,
+            **self.link_overrides,
+        }
+        self.link = FarmbotLink(LinkConfig(port, **options))
+        await self.link.start()
+        self.gantry = Gantry(self.link, GantryLimits(
+            x_max_mm=hw.x_max_mm, y_max_mm=hw.y_max_mm, z_soil_mm=hw.z_soil_mm,
+            z_safe_mm=hw.z_safe_mm))
+        self.tools = ToolKit(self.gantry, self.tools_config, pin_factory=self.pin_factory)
+        if self.emulator is not None and self.tools_config.depth.input.kind == "firmware":
+            calibration = DepthCalibration.fit(list(self.tools_config.depth.calibration))
+            self._unwire.append(attach_depth_sensor(
+                self.emulator, self.tools_config.depth.input.pin, calibration,
+                lambda _position: hw.canopy_cm))
+        await self.tools.prepare()
+        log.info("hardware up: %s, gpio %s", "emulator" if self.emulated else port, hw.gpio)
+
+    def _need(self) -> ToolKit:
+        if self.tools is None:
+            raise RuntimeError("the hardware is not started")
+        return self.tools
+
+    async def prune(self, plant_center_cm: Sequence[float], point_cm: Sequence[float],
+                    tool: str, *, half: str) -> PruneRecord:
+        """One cut with ToolKit.prune."""
+        return await self._need().prune(plant_center_cm, point_cm, tool, half=half)
+
+    async def irrigate(self, plants: Mapping[str, Sequence[float]], dose_ml: float, *,
+                       half: str) -> IrrigationRecord:
+        """Water with ToolKit.irrigate."""
+        return await self._need().irrigate(plants, dose_ml, half=half)
+
+    def emergency_stop(self) -> None:
+        """`E` to the firmware now and every GPIO part safe (ToolKit.emergency_stop)."""
+        if self.tools is not None:
+            self.tools.emergency_stop()
+        elif self.link is not None:
+            with contextlib.suppress(Exception):
+                self.link.emergency_stop()
+
+    def abort_motion(self) -> None:
+        """`@` to the firmware: the move in progress stops (MoveAborted); the tool
+        sequence's recovery then turns the blade off and raises the tool."""
+        if self.link is not None:
+            with contextlib.suppress(Exception):
+                self.link.abort()
+
+    async def unlock(self) -> None:
+        """F09; home again when the position was lost meanwhile."""
+        assert self.gantry is not None
+        await self.gantry.unlock()
+        if not self.gantry.position_known and self.config.hardware.home_at_start:
+            await self.gantry.home("zyx")
+
+    def position_mm(self) -> tuple[float, float, float] | None:
+        """The last position the firmware reported, mm."""
+        if self.link is None or self.link.position is None:
+            return None
+        return self.link.position.as_tuple()
+
+    def on_link_state(self, listener: Callable[[str], None]) -> None:
+        """Forward link state changes (LinkState values) to `listener`."""
+        if self.link is not None:
+            self.link.add_state_listener(lambda state: listener(state.value))
+
+    async def close(self) -> None:
+        """Tools safe and closed (blades off, water off, shears stowed), link and emulator
+        closed. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.tools is not None:
+            await self.tools.shutdown()
+        for unwire in self._unwire:
+            with contextlib.suppress(Exception):
+                unwire()
+        if self.rack_twin is not None:
+            self.rack_twin.close()
+        if self.link is not None:
+            await self.link.close()
+        if self.server is not None:
+            await self.server.stop()

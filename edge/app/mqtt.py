@@ -1,0 +1,217 @@
+"""MQTT for the garden: availability, state, events, commands and Home Assistant discovery.
+
+Topics (`base` = `<prefix>/<garden id>`):
+
+    base/availability       "online" / "offline", retained; the last will is "offline"
+    base/state              retained JSON: machine state, cycle day, action, plant, gantry
+                            position, last metrics, last error
+    base/event              one JSON message per action (qos 1)
+    base/cmd/<name>         commands (prune, irrigate, pause, resume, estop, unlock, capture)
+    base/cmd/<name>/result  replies: accepted / refused (reason) / done / failed / error
+    <discovery>/device/<node>/config   Home Assistant device discovery (retained), sent on
+                            every connect and again when `<discovery>/status` is "online"
+
+paho-mqtt runs its network loop in its own thread and reconnects with exponential back-off
+(reconnect_min_s .. reconnect_max_s); received commands are handed to the asyncio loop.
+On every (re)connect: discovery, the current state (retained), then `online`; events
+published while the broker was away are kept (up to `max_pending`) and sent then.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import logging
+import ssl
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import paho.mqtt.client as mqtt
+from paho.mqtt.enums import CallbackAPIVersion, MQTTErrorCode
+
+from edge.app.config import MqttConfig
+from edge.app.machine import COMMANDS
+
+log = logging.getLogger(__name__)
+VERSION = "0.1.0"
+CommandHandler = Callable[[str, bytes], None]
+
+
+class MqttBridge:
+    """The service's MQTT client for garden `garden_id` (see the module docstring).
+
+    `on_command(name, payload)` is called in `loop` for each message on `base/cmd/<name>`.
+    """
+
+    def __init__(self, config: MqttConfig, garden_id: str, loop: asyncio.AbstractEventLoop,
+                 on_command: CommandHandler, *, max_pending: int = 1000) -> None:
+        self.config = config
+        self.garden_id = garden_id
+        self.base = f"{config.prefix}/{garden_id}"
+        self.availability_topic = f"{self.base}/availability"
+        self.state_topic = f"{self.base}/state"
+        self.event_topic = f"{self.base}/event"
+        self.loop = loop
+        self.on_command = on_command
+        self.client_id = config.client_id or f"polyprune-{garden_id}"
+        self._state: dict[str, Any] | None = None
+        self._pending: collections.deque[tuple[str, str]] = collections.deque(maxlen=max_pending)
+        self._lock = threading.Lock()
+        self.connected = threading.Event()
+        self.connections = 0
+        self._stopping = False
+        client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=self.client_id,
+                             protocol=mqtt.MQTTv311, clean_session=True)
+        if config.username is not None:
+            client.username_pw_set(config.username, config.password)
+        if config.tls is not None:
+            client.tls_set(
+                ca_certs=str(config.tls.ca_file) if config.tls.ca_file else None,
+                certfile=str(config.tls.cert_file) if config.tls.cert_file else None,
+                keyfile=str(config.tls.key_file) if config.tls.key_file else None,
+                cert_reqs=ssl.CERT_REQUIRED,
+            )
+        client.will_set(self.availability_topic, "offline", qos=1, retain=True)
+        client.reconnect_delay_set(config.reconnect_min_s, config.reconnect_max_s)  # type: ignore[arg-type]
+        client.on_connect = self._on_connect
+        client.on_disconnect = self._on_disconnect
+        client.on_message = self._on_message
+        self.client = client
+
+    # -- life cycle ------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Connect in the background (retrying while the broker is away)."""
+        self.client.connect_async(self.config.host, self.config.port, self.config.keepalive_s)
+        self.client.loop_start()
+
+    def stop(self, timeout_s: float = 3.0) -> None:
+        """Publish `offline` (retained), disconnect and stop the network thread."""
+        self._stopping = True
+        if self.connected.is_set():
+            info = self.client.publish(self.availability_topic, "offline", qos=1, retain=True)
+            try:
+                info.wait_for_publish(timeout_s)
+            except (RuntimeError, ValueError) as exc:
+                log.warning("could not publish offline: %s", exc)
+        self.client.disconnect()
+        self.client.loop_stop()
+
+    # -- publishing ------------------------------------------------------------------------
+
+    def publish_state(self, state: dict[str, Any]) -> None:
+        """The retained state; kept and re-sent on every reconnect."""
+        with self._lock:
+            self._state = state
+        if self.connected.is_set():
+            self.client.publish(self.state_topic, _dump(state), qos=1, retain=True)
+
+    def publish_event(self, event: dict[str, Any]) -> None:
+        """One event (qos 1); kept while disconnected and sent on reconnect."""
+        self._send(self.event_topic, _dump(event))
+
+    def reply(self, name: str, doc: dict[str, Any]) -> None:
+        """A command reply on `base/cmd/<name>/result`."""
+        self._send(f"{self.base}/cmd/{name}/result", _dump(doc))
+
+    def _send(self, topic: str, payload: str) -> None:
+        if self.connected.is_set():
+            info = self.client.publish(topic, payload, qos=1)
+            if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS:
+                return
+        with self._lock:
+            if len(self._pending) == self._pending.maxlen:
+                log.warning("MQTT: %d messages waiting; the oldest is dropped", len(self._pending))
+            self._pending.append((topic, payload))
+
+    # -- discovery -------------------------------------------------------------------------
+
+    def discovery(self) -> tuple[str, dict[str, Any]]:
+        """The Home Assistant device-discovery topic and document."""
+        node = f"polyprune_{self.garden_id}".replace("-", "_")
+        cmps: dict[str, Any] = {
+            "state": {"p": "sensor", "name": "State", "val_tpl": "{{ value_json.state }}"},
+            "cycle_day": {"p": "sensor", "name": "Cycle day", "unit_of_meas": "d",
+                          "val_tpl": "{{ value_json.cycle_day }}"},
+            "action": {"p": "sensor", "name": "Action",
+                       "val_tpl": "{{ value_json.action or 'none' }}"},
+            "last_error": {"p": "sensor", "name": "Last error",
+                           "val_tpl": "{{ value_json.last_error or '' }}"},
+        }
+        for key in cmps.values():
+            key["stat_t"] = self.state_topic
+        for name in COMMANDS:
+            cmps[f"cmd_{name}"] = {"p": "button", "name": name.capitalize(),
+                                   "cmd_t": f"{self.base}/cmd/{name}", "pl_prs": ""}
+        for name, comp in cmps.items():
+            comp["uniq_id"] = f"{node}_{name}"
+        doc = {
+            "dev": {"ids": [node], "name": f"polyprune {self.garden_id}",
+                    "mf": "polyprune", "mdl": "FarmBot polyculture pruner", "sw": VERSION},
+            "o": {"name": "polyprune", "sw": VERSION},
+            "avty_t": self.availability_topic,
+            "qos": 1,
+            "cmps": cmps,
+        }
+        return f"{self.config.discovery_prefix}/device/{node}/config", doc
+
+    def send_discovery(self) -> None:
+        """Publish the discovery document (retained)."""
+        if self.config.discovery:
+            topic, doc = self.discovery()
+            self.client.publish(topic, _dump(doc), qos=1, retain=True)
+
+    # -- paho callbacks (network thread) ---------------------------------------------------
+
+    def _on_connect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any,
+                    properties: Any) -> None:
+        if reason.is_failure:
+            log.error("MQTT broker %s:%d refused the connection: %s", self.config.host,
+                      self.config.port, reason)
+            return
+        self.connections += 1
+        log.info("MQTT connected to %s:%d", self.config.host, self.config.port)
+        client.subscribe([(f"{self.base}/cmd/+", 1),
+                          (f"{self.config.discovery_prefix}/status", 1)])
+        self.send_discovery()
+        with self._lock:
+            state = self._state
+            pending = list(self._pending)
+            self._pending.clear()
+        if state is not None:
+            client.publish(self.state_topic, _dump(state), qos=1, retain=True)
+        client.publish(self.availability_topic, "online", qos=1, retain=True)
+        for topic, payload in pending:
+            client.publish(topic, payload, qos=1)
+        self.connected.set()
+
+    def _on_disconnect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any,
+                       properties: Any) -> None:
+        self.connected.clear()
+        if not self._stopping:
+            log.warning("MQTT disconnected (%s); reconnecting with back-off", reason)
+
+    def _on_message(self, client: mqtt.Client, userdata: Any, message: mqtt.MQTTMessage) -> None:
+        topic = message.topic
+        if topic == f"{self.config.discovery_prefix}/status":
+            if message.payload.strip() == b"online":
+                log.info("Home Assistant is online: discovery sent again")
+                self.send_discovery()
+            return
+        prefix = f"{self.base}/cmd/"
+        if not topic.startswith(prefix):
+            return
+        name = topic[len(prefix):]
+        if "/" in name:
+            return  # our own replies (.../cmd/<name>/result) never arrive here, but be safe
+        payload = bytes(message.payload)
+        try:
+            self.loop.call_soon_threadsafe(self.on_command, name, payload)
+        except RuntimeError:
+            log.warning("MQTT command %s arrived after the loop closed", name)
+
+
+def _dump(doc: dict[str, Any]) -> str:
+    return json.dumps(doc, sort_keys=True, default=str)

@@ -1,0 +1,145 @@
+"""`polyprune run`: the garden service, from a configuration to a running GardenApp.
+
+Start-up order: journal, models, camera, hardware (link up, homed, tools prepared), the app
+(MQTT, missed days recorded, idle), then `READY=1` to systemd. The loop's health task sends
+`WATCHDOG=1` while the loop and the worker are healthy. SIGTERM / SIGINT stop it safely:
+`STOPPING=1`, the action cancelled (tools made safe), blades off, water off, tools stowed,
+`offline` published, the journal closed; the exit status is 0. A failure to bring the
+hardware up exits 1 (systemd restarts the service: `Restart=on-failure`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import socket
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from drivers.camera import open_camera
+from edge.app.app import GardenApp
+from edge.app.clock import Clock, WallClock
+from edge.app.config import AppConfig
+from edge.app.estimator import EstimationError, TrackingEstimator
+from edge.app.hardware import Hardware
+from edge.app.journal import Journal
+from edge.app.twin import TwinGarden
+from edge.errors import UserError
+from edge.garden.state import PLACEMENTS, Placement, load_placement
+from edge.garden.types import ParameterSet, load_parameter_set
+
+log = logging.getLogger(__name__)
+
+
+def sd_notify(text: str, environ: Mapping[str, str] | None = None) -> bool:
+    """Send `text` (e.g. "READY=1") to systemd's $NOTIFY_SOCKET; False when there is none.
+
+    A socket name starting with '@' is in the abstract namespace.
+    """
+    address = (environ or os.environ).get("NOTIFY_SOCKET")
+    if not address:
+        return False
+    if address.startswith("@"):
+        address = "\0" + address[1:]
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock:
+            sock.connect(address)
+            sock.sendall(text.encode())
+    except OSError as exc:
+        log.warning("sd_notify %s failed: %s", text, exc)
+        return False
+    return True
+
+
+def resolve_placement(config: AppConfig, base_dir: Path | None) -> Placement:
+    """The garden's placement: a packaged name, or a file (relative to the config's folder)."""
+    name = config.garden.placement
+    if name in PLACEMENTS:
+        return load_placement(name)
+    path = Path(name)
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    return load_placement(path)
+
+
+async def build_app(config: AppConfig, *, clock: Clock | None = None,
+                    base_dir: Path | None = None, link_overrides: Mapping[str, Any] | None = None,
+                    pin_factory: Any = None) -> GardenApp:
+    """Everything the configuration names, started; the app not yet started."""
+    clock = clock or WallClock()
+    config.service.data_dir.mkdir(parents=True, exist_ok=True)
+    placement = resolve_placement(config, base_dir)
+    try:
+        params: ParameterSet = load_parameter_set(config.garden.parameters)
+    except UserError:
+        raise
+    journal = Journal(config.journal_path)
+    hardware: Hardware | None = None
+    try:
+        twin = None
+        if config.camera.source == "twin":
+            twin = TwinGarden(placement, params, seed=config.garden.cycle,
+                              px_per_cm=config.camera.twin_px_per_cm)
+        auth = None
+        if config.camera.username is not None:
+            auth = (config.camera.username, config.camera.password or "")
+        camera = open_camera(config.camera.source, timeout_s=config.camera.timeout_s,
+                             max_age_s=config.camera.max_age_s, auth=auth,
+                             twin_render=twin.render if twin else None, now=clock.now)
+        model = config.data_path(config.perception.model) if base_dir is None else (
+            config.perception.model if config.perception.model.is_absolute()
+            else base_dir / config.perception.model)
+        try:
+            estimator = TrackingEstimator(
+                placement, params, segmentation=config.perception.segmentation,
+                tracker=config.perception.tracker, model_path=model,
+                px_per_cm=config.camera.px_per_cm)
+        except EstimationError as exc:
+            raise UserError(f"perception: {exc}") from None
+        hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory)
+        await hardware.start()
+        return GardenApp(config, clock=clock, machinery=hardware, camera=camera,
+                         estimator=estimator, journal=journal, placement=placement,
+                         params=params, twin=twin, notify=sd_notify)
+    except BaseException:
+        if hardware is not None:
+            with contextlib.suppress(Exception):
+                await hardware.close()
+        journal.close()
+        raise
+
+
+async def run_service(config: AppConfig, *, clock: Clock | None = None,
+                      base_dir: Path | None = None,
+                      link_overrides: Mapping[str, Any] | None = None) -> int:
+    """Run until SIGTERM / SIGINT; the exit status."""
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        try:
+            app = await build_app(config, clock=clock, base_dir=base_dir,
+                                  link_overrides=link_overrides)
+        except UserError:
+            raise
+        except Exception as exc:
+            log.critical("the hardware did not come up: %s", exc, exc_info=True)
+            sd_notify(f"STATUS=hardware failed: {exc}")
+            return 1
+        await app.start()
+        sd_notify("READY=1")
+        sd_notify(f"STATUS=garden {config.garden.id}: {app.machine.state}")
+        log.info("polyprune is running for garden %s", config.garden.id)
+        await stop.wait()
+        sd_notify("STOPPING=1")
+        log.info("stopping: making everything safe")
+        await app.stop("SIGTERM / SIGINT")
+        return 0
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)

@@ -1,0 +1,215 @@
+"""The application against a real mosquitto, the firmware emulator on a pty and the twin:
+commands and replies, malformed commands, availability, discovery, pause / resume / e-stop
+during a prune, a broker restart mid-cycle, a corrupt image, missed days, GPIO mock pins."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+from drivers.camera import DirectorySource
+from drivers.farmbot.pins import PinWrite
+from edge.app.machine import AppState
+from tests.app.conftest import GARDEN, Broker, Probe, local
+
+MOTOR_PIN = 48  # the rotary pruner's relay (drivers.tools default)
+
+
+def result(name: str, status: str):
+    return lambda m: m.topic.endswith(f"cmd/{name}/result") and m.json()["status"] == status
+
+
+async def until(condition, timeout_s: float = 20.0) -> None:
+    """Wait (async) until `condition()` is true."""
+    for _ in range(int(timeout_s / 0.02)):
+        if condition():
+            return
+        await asyncio.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+async def test_online_state_discovery_and_ha_restart(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12))
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    state = await probe.wait_for("/state", lambda m: m.json()["state"] == "idle")
+    doc = state.json()
+    assert doc["cycle_day"] == 31 and doc["gantry_mm"] is not None
+    topic = f"homeassistant/device/polyprune_{GARDEN}/config"
+    disc = await probe.wait_for(topic)
+    cmps = disc.json()["cmps"]
+    assert cmps["cmd_estop"]["cmd_t"] == f"polyprune/{GARDEN}/cmd/estop"
+    assert disc.json()["avty_t"] == f"polyprune/{GARDEN}/availability"
+    mark = probe.mark()
+    assert probe.client is not None
+    probe.client.publish("homeassistant/status", "online", qos=1)
+    await probe.wait_for(topic, after=mark)
+    assert app.machine.state == AppState.IDLE
+
+
+async def test_capture_command_and_malformed_commands(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12))
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("capture", '{"id": "c1"}')
+    accepted = await probe.wait_for("cmd/capture/result", result("capture", "accepted"))
+    assert accepted.json()["id"] == "c1"
+    await probe.wait_for("cmd/capture/result", result("capture", "done"))
+    images = app.journal.rows("images")
+    assert images[-1]["status"] == "ok" and Path(images[-1]["path"]).is_file()
+
+    probe.command("prune", b"{not json")
+    bad = await probe.wait_for("cmd/prune/result", result("prune", "error"))
+    assert "not JSON" in bad.json()["reason"]
+    probe.command("irrigate", '{"dose_ml": -5}')
+    bad = await probe.wait_for("cmd/irrigate/result", result("irrigate", "error"))
+    assert "dose_ml" in bad.json()["reason"]
+    probe.command("pause", '{"force": true}')
+    bad = await probe.wait_for("cmd/pause/result", result("pause", "error"))
+    assert "force" in bad.json()["reason"]
+    probe.command("prune", '{"plant": "no_such_plant"}')
+    bad = await probe.wait_for("cmd/prune/result", lambda m: "no_such_plant" in m.json()
+                               .get("reason", ""))
+    assert bad.json()["status"] == "error"
+    probe.command("resume")
+    refused = await probe.wait_for("cmd/resume/result", result("resume", "refused"))
+    assert refused.json()["reason"] == "cannot resume while idle: not paused"
+    assert app.machine.state == AppState.IDLE  # nothing of this disturbed the service
+
+
+async def test_refused_while_estopped_then_unlock(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12))
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("estop")
+    await probe.wait_for("cmd/estop/result", result("estop", "done"))
+    assert app.machine.state == AppState.ESTOPPED
+    assert app.machinery.emulator.estopped
+    probe.command("prune")
+    refused = await probe.wait_for("cmd/prune/result", result("prune", "refused"))
+    assert refused.json()["reason"] == "cannot trigger prune while e-stopped: unlock first"
+    probe.command("unlock")
+    await probe.wait_for("cmd/unlock/result", result("unlock", "done"))
+    assert app.machine.state == AppState.IDLE and not app.machinery.emulator.estopped
+    await probe.wait_for("/state", lambda m: m.json()["state"] == "idle")
+
+
+async def test_estop_during_a_prune(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12, 5), cut_speed_pct=5.0)
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    emulator = app.machinery.emulator
+    assert probe.client is not None
+
+    def on_motor(write: PinWrite) -> None:  # the blade spins: send the e-stop over MQTT
+        if write.value == 1 and not app.machinery.emulator.estopped:
+            probe.client.publish(f"polyprune/{GARDEN}/cmd/estop", b"", qos=1)
+
+    emulator.pins.on_write(MOTOR_PIN, on_motor)
+    probe.command("prune", '{"plant": "kale_1", "rate": 0.2}')
+    await probe.wait_for("cmd/estop/result", result("estop", "done"), timeout_s=30)
+    failed = await probe.wait_for("cmd/prune/result", result("prune", "failed"))
+    assert failed.json()["reason"] == "cancelled"
+    assert app.machine.state == AppState.ESTOPPED and emulator.estopped
+    rows = app.journal.actions(day=31)
+    assert [r.status for r in rows] == ["cancelled"] and rows[0].error == "e-stopped"
+    assert app.journal.rows("prunes") == []
+    probe.command("unlock")
+    await probe.wait_for("cmd/unlock/result", result("unlock", "done"))
+    assert app.machine.state == AppState.IDLE
+
+
+async def test_pause_and_resume_during_a_prune(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12, 5), cut_speed_pct=5.0)
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    emulator = app.machinery.emulator
+    writes: list[PinWrite] = []
+    assert probe.client is not None
+
+    def on_motor(write: PinWrite) -> None:
+        writes.append(write)
+        if write.value == 1 and sum(w.value == 1 for w in writes) == 1:
+            # the blade spins and the tool goes down into the canopy (slowly): pause then
+            asyncio.get_running_loop().call_later(
+                0.2, probe.client.publish, f"polyprune/{GARDEN}/cmd/pause", b"", 1)
+
+    emulator.pins.on_write(MOTOR_PIN, on_motor)
+    probe.command("prune", '{"plant": "kale_1", "rate": 0.2}')
+    await probe.wait_for("cmd/pause/result", result("pause", "done"), timeout_s=30)
+    await until(lambda: any(r.status == "cancelled" for r in app.journal.actions(day=31)))
+    assert app.machine.state == AppState.PAUSED
+    assert writes[-1].value == 0  # the blade stopped when the step was aborted
+    assert emulator.position_mm[2] == app.config.hardware.z_safe_mm  # tool raised
+    probe.command("prune")
+    refused = await probe.wait_for("cmd/prune/result", result("prune", "refused"))
+    assert "paused" in refused.json()["reason"]
+    probe.command("resume")
+    done = await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=30)
+    assert done.json()["detail"]["pruned"] == ["kale_1"]
+    rows = app.journal.actions(day=31)
+    assert [r.status for r in rows] == ["done"]
+    assert [p["outcome"] for p in app.journal.rows("prunes")] == ["done"]
+    assert sum(w.value == 1 for w in writes) == 2 and writes[-1].value == 0  # one re-cut
+    pruned = await probe.wait_for("/event", lambda m: m.json()["type"] == "pruned")
+    assert pruned.json()["plant"] == "kale_1"
+
+
+async def test_broker_restart_mid_cycle(make_app, probe: Probe, broker: Broker) -> None:
+    app = await make_app(local(31, 8, 58))
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    broker.stop()
+    await until(lambda: not app.mqtt.connected.is_set())
+    app.clock.jump_to(local(31, 9, 0))  # irrigation runs while the broker is down
+    await until(lambda: len(app.journal.rows("doses")) == 4, timeout_s=30)
+    mark = probe.mark()
+    broker.start()
+    await probe.wait_for("/availability", lambda m: m.payload == b"online", after=mark,
+                         timeout_s=20)
+    for plant in ("kale_1", "borage_1", "kale_2", "turnip_1"):
+        await probe.wait_for("/event", lambda m, p=plant: m.json()["type"] == "irrigated"
+                             and m.json()["plant"] == p, after=mark)
+    state = await probe.wait_for("/state", after=mark)
+    assert state.json()["cycle_day"] == 31
+    assert app.journal.task_status(1, "irrigate@31") == "done"
+    assert sum(r["dose_ml"] for r in app.journal.rows("doses")) == 800.0
+
+
+async def test_corrupt_and_stale_images_fail_the_estimation(make_app, probe: Probe,
+                                                            tmp_path: Path) -> None:
+    app = await make_app(local(31, 18, 59))
+    uploads = tmp_path / "uploads"
+    uploads.mkdir()
+    (uploads / "cam_1900.jpg").write_bytes(b"\xff\xd8\xff\xe0 this is not a picture")
+    app.camera = DirectorySource(uploads, settle_s=0.0)
+    app.twin = None
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    app.clock.jump_to(local(31, 19, 0))
+    await until(lambda: app.journal.task_status(1, "estimate@31") == "failed")
+    err = await probe.wait_for("/event", lambda m: m.json()["type"] == "estimation failed")
+    assert "corrupt image" in err.json()["reason"]
+    refused = [r for r in app.journal.rows("images") if r["status"] == "refused"]
+    assert refused and "corrupt image" in refused[-1]["reason"]
+    assert app.journal.rows("states") == []  # no state made up from an old image
+    assert app.machine.state == AppState.IDLE
+    state = await probe.wait_for("/state", lambda m: "corrupt" in (m.json()["last_error"] or "")
+                                 and m.json()["state"] == "idle")
+    assert state.json()["last_error"].startswith("camera: ")
+
+
+async def test_days_missed_while_off_are_recorded(make_app, probe: Probe) -> None:
+    app = await make_app(local(2, 12))
+    missed = {r["key"]: r["reason"] for r in app.journal.missed_tasks(1)}
+    assert set(missed) == {"irrigate@0", "estimate@0", "irrigate@1", "estimate@1",
+                           "irrigate@2"}
+    assert all(reason == "the service was not running" for reason in missed.values())
+    await probe.wait_for("/event", lambda m: m.json()["type"] == "missed"
+                         and m.json()["task"] == "irrigate@2")
+    assert app.journal.rows("doses") == []  # nothing re-run silently
+
+
+async def test_valve_on_a_gpio_mock_pin(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12), extra="[tools.nozzle.valve]\nkind = \"gpio\"\npin = 17")
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    pin = app.machinery.tools.pin_factory.pin(17)
+    probe.command("irrigate", json.dumps({"plants": ["kale_1"], "dose_ml": 100}))
+    done = await probe.wait_for("cmd/irrigate/result", result("irrigate", "done"))
+    assert done.json()["detail"]["watered"] == ["kale_1"]
+    assert [s.state for s in pin.states] == [False, True, False]
+    assert app.journal.rows("doses")[0]["dose_ml"] == 100.0

@@ -1,0 +1,87 @@
+"""The TOML configuration: the example file, errors naming the key path, environment
+overrides for secrets, and `polyprune check-config`."""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+import pytest
+
+from edge.app.config import load_config
+from edge.cli import main
+from edge.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "deploy" / "config.example.toml"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "config.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_example_config_is_valid() -> None:
+    config = load_config(EXAMPLE, env={})
+    assert config.garden.cycle_start == dt.date(2026, 5, 1)
+    assert config.schedule.irrigation_time == dt.time(9, 0)
+    assert config.schedule.dose_ml == 200.0 and config.schedule.capture_every_min == 60
+    assert config.schedule.estimate_time == dt.time(19, 0)
+    assert (config.schedule.prune_first_day, config.schedule.prune_every_days) == (30, 5)
+    assert config.garden.cycle_days == 60
+    assert config.journal_path == Path("/var/lib/polyprune/journal.sqlite")
+
+
+def test_check_config_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check-config", str(EXAMPLE)]) == 0
+    assert "ok" in capsys.readouterr().out
+    bad = write(tmp_path, '[garden]\ncycle_start = 2026-05-01\n[mqtt]\nport = 70000\n'
+                          'colour = "red"\n')
+    assert main(["check-config", str(bad)]) != 0
+    err = capsys.readouterr().err
+    assert f"{bad}: mqtt.port: Input should be less than or equal to 65535" in err
+    assert f"{bad}: mqtt.colour: Extra inputs are not permitted" in err
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("[garden]\n", "garden.cycle_start: Field required"),
+    ('[garden]\ncycle_start = 2026-05-01\ntimezone = "Mars/Olympus"\n',
+     "garden.timezone: unknown time zone 'Mars/Olympus'"),
+    ('[garden]\ncycle_start = 2026-05-01\nid = "a/b"\n', "garden.id: use letters"),
+    ("[garden]\ncycle_start = 2026-05-01\n[schedule]\ndose_ml = -1\n",
+     "schedule.dose_ml: Input should be greater than 0"),
+    ("[garden]\ncycle_start = 2026-05-01\n[schedule]\nprune_time = 18:00:00\n",
+     "schedule: prune_time must be after estimate_time"),
+    ('[garden]\ncycle_start = 2026-05-01\n[hardware]\nfarmbot = "/dev/ttyACM0"\n',
+     "hardware.farmbot: use 'emulator' or serial:///dev/"),
+    ('[garden]\ncycle_start = 2026-05-01\n[camera]\nsource = "ftp://cam"\n',
+     "camera.source: use http://"),
+    ('[garden]\ncycle_start = 2026-05-01\nhalf = "middle"\n',
+     "garden.half 'middle' is not one of tools.halves"),
+    ("[garden]\ncycle_start = 2026-05-01\n[tools.nozzle]\ndose_ml = 0\n",
+     "tools.nozzle.dose_ml: Input should be greater than 0"),
+    ("[garden\n", "not valid TOML"),
+])
+def test_errors_name_the_key_path(tmp_path: Path, text: str, expected: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(UserError) as caught:
+        load_config(path, env={})
+    assert expected in str(caught.value)
+    assert str(path) in str(caught.value)
+
+
+def test_secrets_come_from_the_environment_and_credentials(tmp_path: Path) -> None:
+    path = write(tmp_path, '[garden]\ncycle_start = 2026-05-01\n[mqtt]\nusername = "u"\n'
+                           'password = "from-file"\n')
+    assert load_config(path, env={}).mqtt.password == "from-file"
+    env = {"POLYPRUNE_MQTT_PASSWORD": "from-env", "POLYPRUNE_MQTT_PORT": "8883"}
+    config = load_config(path, env=env)
+    assert config.mqtt.password == "from-env" and config.mqtt.port == 8883
+    creds = tmp_path / "creds"
+    creds.mkdir()
+    (creds / "mqtt_password").write_text("from-credential\n")
+    config = load_config(path, env={"CREDENTIALS_DIRECTORY": str(creds)})
+    assert config.mqtt.password == "from-credential"
+    with pytest.raises(UserError, match=r"mqtt\.port"):
+        load_config(path, env={"POLYPRUNE_MQTT_PORT": "not-a-port"})
