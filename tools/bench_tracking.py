@@ -154,7 +154,8 @@ def main() -> None:
     print(f"speed-up of our BFS over the per-pixel BFS: {base_day / seconds['bfs']:.0f}x")
     ours = bfs.state.garden.disks
     diffs = [abs(base[pid] - ours[pid].radius_cm) for pid in subset]
-    print(f"radius difference baseline vs ours (cm): median {statistics.median(diffs):.2f},"
+    print(f"radius difference baseline vs our BFS (cm; ours counts other types' pixels as"
+          f" unknown and applies the day's limits): median {statistics.median(diffs):.2f},"
           f" max {max(diffs):.2f}")
 
 

@@ -182,3 +182,21 @@ def test_a_gap_of_days_widens_the_bounds(params):
     prior = tracker.state.garden
     one, five = tracker.bounds(prior, 1), tracker.bounds(prior, 5)
     assert five.upper_cm["a"] > one.upper_cm["a"] and five.lower_cm["a"] < one.lower_cm["a"]
+
+
+def test_resume_from_a_stored_state_continues_the_track(params):
+    placement = two_plant_state(0, (0.0, 0.0)).placement
+    first = BFSTracker(placement, params)
+    for day in range(1, 5):
+        first.update(disk_frame(two_plant_state(day, (2.0 * day, 1.0 * day)), 3.0))
+    stored = GardenState.from_dict(first.state.garden.to_dict())
+    second = BFSTracker(placement, params)
+    second.resume(stored)
+    frame = disk_frame(two_plant_state(5, (10.0, 5.0)), 3.0)
+    a, b = first.update(frame), second.update(frame)
+    for pid in ("a", "b"):
+        assert b.garden.disks[pid].radius_cm == pytest.approx(a.garden.disks[pid].radius_cm,
+                                                              abs=1e-3)
+    one_plant = Placement(placement.bed, placement.plants[:1])
+    with pytest.raises(ValueError, match="other plants"):
+        BFSTracker(one_plant, params).resume(stored)
