@@ -27,6 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path,
                    help="write every day's tracked state to this JSON file (a list, by day)")
     p.set_defaults(func=run_track)
+    p.epilog = ("Prints one line a day: plants with a disk (radius > 0), plants wilting under"
+                " cover, their mean radius (cm) and the mean confidence (0..1).")
 
 
 def run_track(args: argparse.Namespace) -> int:
@@ -36,7 +38,7 @@ def run_track(args: argparse.Namespace) -> int:
     params = load_parameter_set(args.params)
     tracker = make_tracker(args.tracker, placement, params)
     states = []
-    print(f"{'day':>4} {'visible':>8} {'wilting':>8} {'mean r cm':>10} {'confidence':>11}")
+    print(f"{'day':>4} {'with_disk':>9} {'wilting':>8} {'mean_r_cm':>10} {'confidence':>11}")
     for frame in read_label_frames(args.labels, placement.bed):
         tracked = tracker.update(frame)
         states.append(tracked.to_dict())
@@ -45,7 +47,7 @@ def run_track(args: argparse.Namespace) -> int:
         wilting = sum(1 for s in g.stages.values() if s.value == "wilting")
         mean_r = sum(visible) / len(visible) if visible else 0.0
         conf = sum(tracked.confidence.values()) / len(tracked.confidence)
-        print(f"{g.day:>4} {len(visible):>8} {wilting:>8} {mean_r:>10.2f} {conf:>11.3f}")
+        print(f"{g.day:>4} {len(visible):>9} {wilting:>8} {mean_r:>10.2f} {conf:>11.3f}")
     if args.out:
         try:
             args.out.write_text(json.dumps(states, indent=2) + "\n")

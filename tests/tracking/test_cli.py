@@ -32,7 +32,7 @@ def test_track_writes_every_day(cycle_dir, tmp_path, capsys):
     assert main(["track", "--labels", str(labels), "--placement", str(placement),
                  "--tracker", "bfs", "--out", str(out)]) == 0
     printed = capsys.readouterr().out.splitlines()
-    assert printed[0].split()[:2] == ["day", "visible"] and len(printed) == 7
+    assert printed[0].split()[:2] == ["day", "with_disk"] and len(printed) == 7
     doc = json.loads(out.read_text())
     assert [d["day"] for d in doc] == [1, 2, 3, 4, 5, 6]
     last = doc[-1]["plants"]["a"]
