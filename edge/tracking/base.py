@@ -24,8 +24,8 @@ inside these bounds; the commit then
 Confidence (0..1) per plant: for a measured disk, the fraction of its pixels that are of the
 plant's type, halved when the measurement sat on a radius bound (the limits, not the image,
 decided the radius); 0.5 for a plant seen but too small for a disk; 1 for a seed not yet up
-(the image shows nothing there); for a wilting,
-occluded plant 0.5 x (radius / radius when it disappeared), falling as it stays hidden.
+(the image shows nothing there); for a wilting, occluded plant 0.5 x (radius / radius when it
+disappeared), falling as it stays hidden.
 Which rules, and why (mean circle IoU against the true disks on the rendered 60-day cycle of
 tools/eval_tracking.py, ground-truth / synthetic-error label maps; defaults 0.734 / 0.714):
   - the research code's 0.9x shrink clamp is kept (0.85 scores the same, 0.733 / 0.712);
