@@ -266,7 +266,7 @@ def _secret(env: Mapping[str, str], name: str, credential: str) -> str | None:
     if folder:
         path = Path(folder) / credential
         if path.is_file():
-            return path.read_text().strip()
+            return path.read_text().strip() or None  # an empty credential file: not set
     return None
 
 

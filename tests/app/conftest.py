@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import getpass
 import json
 import shutil
 import socket
@@ -30,6 +31,7 @@ from edge.app.config import AppConfig, parse_config
 from edge.app.service import build_app
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+ROOT_DIR = Path(__file__).resolve().parents[2]
 GARDEN = "t1"
 BERLIN = dt.timezone(dt.timedelta(hours=2))  # CEST, the garden's offset in May
 
@@ -60,7 +62,8 @@ class Broker:
         self.conf = folder / "mosquitto.conf"
         # persistence: the probe's session (clean_session=False) and its queued messages
         # survive a broker restart, as an operator's Home Assistant session does
-        self.conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\n"
+        self.conf.write_text(f"user {getpass.getuser()}\n"  # root: do not drop to 'mosquitto'
+                             f"listener {port} 127.0.0.1\nallow_anonymous true\n"
                              f"persistence true\npersistence_location {folder}/\n"
                              f"log_dest stderr\n")
         self.proc: subprocess.Popen[bytes] | None = None
