@@ -17,6 +17,7 @@ REGISTRARS: tuple[str, ...] = (
     "drivers.farmbot.cli",
     "drivers.tools.cli",
     "edge.tracking.cli",
+    "edge.perception.cli",
     "edge.app.cli",
 )
 

@@ -1,0 +1,1 @@
+"""Perception: ONNX model sessions, segmentation with the location prior, prune points."""

@@ -1,0 +1,71 @@
+"""`polyprune segment`: label an overhead image with the segmentation model."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from edge.errors import UserError
+from edge.garden.state import GardenState
+from edge.garden.types import load_parameter_set, plant_catalog
+from edge.perception.prior import LocationPrior
+from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("segment", help="label an overhead image by plant type")
+    p.add_argument("image", type=Path, help="overhead camera image (PNG, JPEG, ...)")
+    p.add_argument("--out", type=Path, required=True, help="mask PNG in the label colours")
+    p.add_argument("--prior", type=Path, help="previous day's garden state JSON: location prior")
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="ONNX model (card beside)")
+    p.add_argument("--px-per-cm", type=float, nargs="+", default=[11.6],
+                   help="image scale: one value, or x and y (default 11.6)")
+    p.add_argument("--params", default="calibrated", help="simulator parameters for the prior")
+    p.set_defaults(func=run_segment)
+
+
+def read_image(path: Path) -> np.ndarray:
+    """A BGR image from a file, with a clear error when it is missing or not an image."""
+    if not path.is_file():
+        raise UserError(f"image {path} does not exist")
+    data = np.fromfile(str(path), np.uint8)
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if image is None:
+        raise UserError(f"image {path} is corrupt or not in a format OpenCV reads")
+    return image
+
+
+def colour_mask(labels: np.ndarray) -> np.ndarray:
+    """Label ids to a BGR image in the paper's label colours."""
+    cat = plant_catalog()
+    lut = np.array([cat.background_rgb, *[t.label_rgb for t in cat.types]], np.uint8)
+    return lut[labels][..., ::-1]
+
+
+def run_segment(args: argparse.Namespace) -> int:
+    if len(args.px_per_cm) not in (1, 2) or min(args.px_per_cm) <= 0:
+        raise UserError("--px-per-cm takes one or two positive numbers")
+    scale = tuple(args.px_per_cm) if len(args.px_per_cm) == 2 else args.px_per_cm[0]
+    image = read_image(args.image)
+    prior = None
+    if args.prior:
+        try:
+            doc = json.loads(args.prior.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise UserError(f"cannot read garden state {args.prior}: {exc}") from None
+        state = GardenState.from_dict(doc, str(args.prior))
+        prior = LocationPrior.from_state(state, load_parameter_set(args.params))
+    model = SegmentationModel.load(args.model)
+    seg = model.segment(image, scale, prior)
+    mask = colour_mask(seg.labels_at(image.shape[:2]))
+    if not cv2.imwrite(str(args.out), mask):
+        raise UserError(f"cannot write {args.out}")
+    shares = np.bincount(seg.labels.ravel(), minlength=len(plant_catalog().types) + 1)
+    cov = 1 - shares[0] / seg.labels.size
+    print(f"wrote {args.out}: canopy {cov:.1%} of the image, model {model.path.name}"
+          f"{' with the location prior' if prior else ''}")
+    return 0

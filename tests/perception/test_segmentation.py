@@ -1,0 +1,129 @@
+"""Segmentation inference with the shipped ONNX model: tiling, prior, checks of model files."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from drivers.sim import GardenAppearance, render_overhead
+from edge.garden.sim import GardenSimulator
+from edge.garden.state import load_placement
+from edge.garden.types import load_parameter_set, plant_catalog
+from edge.perception.model_card import ModelError
+from edge.perception.prior import LocationPrior, PriorDisk
+from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+from tools.eval_segmentation import iou_per_class
+
+
+@pytest.fixture(scope="module")
+def model():
+    return SegmentationModel.load(DEFAULT_MODEL)
+
+
+@pytest.fixture(scope="module")
+def garden():
+    sim = GardenSimulator(load_placement("paper-20"), load_parameter_set("calibrated"), 3)
+    sim.run(35)
+    frame = render_overhead(sim.state(), GardenAppearance(3), day=35, px_per_cm=5.8)
+    return sim, frame
+
+
+def test_segments_a_rendered_garden(model, garden):
+    _, frame = garden
+    seg = model.segment(frame.image_bgr, 5.8)
+    assert seg.px_per_cm == pytest.approx((model.card.px_per_cm,) * 2, rel=0.01)
+    truth = seg.labels_at(frame.labels.shape)
+    assert truth.shape == frame.labels.shape
+    h, w = seg.labels.shape
+    import cv2
+
+    gt = cv2.resize(frame.labels, (w, h), interpolation=cv2.INTER_NEAREST)
+    ious = iou_per_class(seg.labels, gt, model.n_classes)
+    assert ious[0] > 0.8  # soil
+    assert np.mean(list(ious.values())) > 0.6
+
+
+def test_banded_tiles_equal_whole_image_blending(model):
+    rng = np.random.default_rng(0)
+    tile, overlap = model.card.tile_px, model.card.tile_overlap_px
+    h, w = tile * 2 + 37, tile + 91  # several bands and columns, ragged edges
+    chw = rng.normal(0, 1, (3, h, w)).astype(np.float32)
+    labels = model._label_bands(chw, (1.0, 1.0), None, batch_tiles=3)
+    # reference: every tile accumulated into one full-size array
+    stride = tile - overlap
+    xs = sorted({*range(0, w - tile + 1, stride), w - tile})
+    ys = sorted({*range(0, h - tile + 1, stride), h - tile})
+    acc = np.zeros((model.n_classes, h, w), np.float32)
+    wsum = np.zeros((h, w), np.float32)
+    for y in ys:
+        for x in xs:
+            out = model._run(chw[None, :, y:y + tile, x:x + tile].copy())[0]
+            acc[:, y:y + tile, x:x + tile] += out * model._window
+            wsum[y:y + tile, x:x + tile] += model._window
+    np.testing.assert_array_equal(labels, (acc / wsum).argmax(0).astype(np.uint8))
+
+
+def test_prior_factors_follow_the_paper():
+    kale = plant_catalog().label_id("kale")
+    prior = LocationPrior((PriorDisk(kale, (10.0, 10.0), 5.0),))
+    o = prior.factors(11, (0, 20), 20, (1.0, 1.0))
+    assert o.shape == (11, 20, 20)
+    assert o[kale, 9, 9] == pytest.approx(5 * (2 - np.hypot(0.5, 0.5) / 5), rel=1e-5)
+    assert o[kale, 10, 14] == pytest.approx(5 * (2 - np.hypot(4.5, 0.5) / 5), rel=1e-5)
+    assert o[kale, 0, 0] == 1.0 and (o[0] == 1.0).all()
+    # a band of rows gives the same values as the whole
+    np.testing.assert_array_equal(prior.factors(11, (5, 12), 20, (1.0, 1.0)), o[:, 5:12])
+
+
+def test_prior_from_state_covers_each_plant(garden):
+    sim, _ = garden
+    prior = LocationPrior.from_state(sim.state(), load_parameter_set("calibrated"))
+    state = sim.state()
+    for d in prior.disks:
+        assert d.radius_cm >= 4.0
+    alive = [p for p in state.plants if state.stages[p.id].value != "dead"]
+    assert len(prior.disks) == len(alive)
+
+
+def test_prior_changes_labels_towards_the_expected_type(model, garden):
+    _, frame = garden
+    plain = model.segment(frame.image_bgr, 5.8)
+    kale = plant_catalog().label_id("kale")
+    everywhere = LocationPrior((PriorDisk(kale, (75.0, 75.0), 300.0),), alpha=1000.0)
+    forced = model.segment(frame.image_bgr, 5.8, everywhere)
+    assert (forced.labels == kale).mean() > (plain.labels == kale).mean()
+
+
+def _copy_model(tmp_path):
+    onnx = tmp_path / "m.onnx"
+    shutil.copy(DEFAULT_MODEL, onnx)
+    shutil.copy(DEFAULT_MODEL.with_suffix(".json"), tmp_path / "m.json")
+    return onnx, json.loads((tmp_path / "m.json").read_text())
+
+
+def test_missing_corrupt_and_mismatched_models_are_refused(tmp_path):
+    with pytest.raises(ModelError, match="cannot be read"):
+        SegmentationModel.load(tmp_path / "none.onnx")
+    onnx, card = _copy_model(tmp_path)
+    onnx.write_bytes(b"not an onnx file")
+    with pytest.raises(ModelError, match="not a loadable ONNX model"):
+        SegmentationModel.load(onnx)
+    onnx, card = _copy_model(tmp_path)
+    (tmp_path / "m.json").write_text(json.dumps({**card, "classes": card["classes"][:-1]}))
+    with pytest.raises(ModelError, match="lists classes"):
+        SegmentationModel.load(onnx)
+    (tmp_path / "m.json").write_text(json.dumps({**card, "onnx": {**card["onnx"],
+                                                                   "input": "pixels"}}))
+    with pytest.raises(ModelError, match="expects \\['pixels'\\]"):
+        SegmentationModel.load(onnx)
+    (tmp_path / "m.json").write_text("{")
+    with pytest.raises(ModelError, match="model card"):
+        SegmentationModel.load(onnx)
+
+
+def test_bad_images_are_refused(model):
+    with pytest.raises(ValueError, match="8-bit BGR image"):
+        model.segment(np.zeros((100, 100), np.uint8), 5.8)
+    with pytest.raises(ValueError, match="8-bit BGR image"):
+        model.segment(None, 5.8)  # type: ignore[arg-type]

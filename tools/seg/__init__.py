@@ -1,0 +1,1 @@
+"""Segmentation training on plain torch: UNet with a ResNet encoder, data from the twin camera."""

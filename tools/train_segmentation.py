@@ -1,0 +1,181 @@
+#!/usr/bin/env python3
+"""Train the plant-phenotyping segmentation network on rendered gardens and export ONNX.
+
+A UNet with a ResNet encoder (`--encoder resnet34` as in the paper, `resnet18`, or `lite`
+for the Pi) is trained on patches of twin-camera images of random protocol gardens (shift,
+rotation, colour jitter, leaf overlays), with a class-weighted cross-entropy. Checkpoints
+go to the run folder every `--checkpoint-every` iterations; `--resume` continues a run.
+At the end the network is exported to one ONNX file (opset 17) with a model card beside it,
+and optionally a static int8 copy.
+
+    python tools/train_segmentation.py --iterations 3000 --export models/segmentation
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from edge.garden.types import plant_catalog
+from tools.seg.data import CAMERA_PX_PER_CM, PatchSampler, build_dataset, load_samples, save_samples
+from tools.seg.export import export_onnx, quantize_int8, write_card
+from tools.seg.unet import ENCODERS, UNet
+
+
+def parse_days(text: str) -> list[int]:
+    start, stop, step = (int(v) for v in text.split(":"))
+    return list(range(start, stop + 1, step))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--encoder", choices=sorted(ENCODERS), default="lite")
+    ap.add_argument("--px-per-cm", type=float, default=2.9, help="model scale")
+    ap.add_argument("--cycles", type=int, default=10, help="rendered training cycles")
+    ap.add_argument("--days", default="6:60:3", help="start:stop:step of rendered days")
+    ap.add_argument("--iterations", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=12)
+    ap.add_argument("--patch", type=int, default=160, help="patch size in px")
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--run", type=Path, default=Path("runs/segmentation"))
+    ap.add_argument("--checkpoint-every", type=int, default=200)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--export", type=Path, help="ONNX path stem, e.g. models/segmentation")
+    ap.add_argument("--int8", action="store_true", help="also write a static int8 model")
+    args = ap.parse_args()
+
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    args.run.mkdir(parents=True, exist_ok=True)
+    data_path = args.run / "train_data.npz"
+    days = parse_days(args.days)
+    if data_path.exists():
+        samples = load_samples(data_path)
+        print(f"loaded {len(samples)} training images from {data_path}")
+    else:
+        print(f"rendering {args.cycles} cycles x {len(days)} days at {args.px_per_cm} px/cm")
+        samples = build_dataset(args.cycles, days, args.px_per_cm, seed=args.seed)
+        save_samples(samples, data_path)
+    names = plant_catalog().names
+    n_classes = len(names) + 1
+    images = np.stack([s.image_rgb for s in samples]).astype(np.float32) / 255
+    mean = images.reshape(-1, 3).mean(0)
+    std = images.reshape(-1, 3).std(0) + 1e-6
+    del images
+    counts = np.bincount(np.concatenate([s.labels.ravel() for s in samples]),
+                         minlength=n_classes).astype(np.float64)
+    weights = 1 / np.sqrt(np.maximum(counts / counts.sum(), 1e-4))
+    weights = weights / weights.mean()
+
+    net = UNet(n_classes, args.encoder)
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.iterations,
+                                                pct_start=0.1)
+    start = 0
+    ckpt_path = args.run / "checkpoint.pt"
+    rng = np.random.default_rng(args.seed)
+    if args.resume and ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, weights_only=False)
+        net.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        start = ckpt["iteration"]
+        rng.bit_generator.state = ckpt["rng"]
+        print(f"resumed {ckpt_path} at iteration {start}")
+    sampler = PatchSampler(samples, args.patch, rng)
+    w_t = torch.tensor(weights, dtype=torch.float32)
+    mean_t = torch.tensor(mean).view(1, 3, 1, 1)
+    std_t = torch.tensor(std).view(1, 3, 1, 1)
+
+    def save(iteration: int) -> None:
+        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(),
+                    "scheduler": sched.state_dict(), "iteration": iteration,
+                    "rng": rng.bit_generator.state, "encoder": args.encoder,
+                    "mean": mean.tolist(), "std": std.tolist()}, ckpt_path)
+
+    net.train()
+    t0, loss_avg = time.perf_counter(), None
+    for it in range(start, args.iterations):
+        x, y = sampler.batch(args.batch)
+        xt = (torch.from_numpy(x).permute(0, 3, 1, 2).float() / 255 - mean_t) / std_t
+        yt = torch.from_numpy(y.astype(np.int64))
+        loss = F.cross_entropy(net(xt), yt, weight=w_t)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        loss_avg = loss.item() if loss_avg is None else 0.95 * loss_avg + 0.05 * loss.item()
+        done = it + 1
+        if done % 20 == 0 or done == args.iterations:
+            rate = (done - start) / (time.perf_counter() - t0)
+            eta = (args.iterations - done) / max(rate, 1e-9)
+            bar = "#" * int(30 * done / args.iterations)
+            print(f"\r[{bar:<30}] {done}/{args.iterations} loss {loss_avg:.4f}"
+                  f" {rate:.2f} it/s eta {eta / 60:4.1f} min", end="", flush=True)
+        if done % args.checkpoint_every == 0 or done == args.iterations:
+            save(done)
+    print()
+    if args.export:
+        net.eval()
+        onnx_path = args.export.with_suffix(".onnx")
+        onnx_path.parent.mkdir(parents=True, exist_ok=True)
+        export_onnx(net, onnx_path, 256)
+        catalog = plant_catalog()
+        card = {
+            "name": onnx_path.stem,
+            "task": "semantic segmentation of an overhead garden image into plant types",
+            "architecture": f"UNet, ResNet encoder '{args.encoder}'"
+                            f" ({sum(p.numel() for p in net.parameters())} parameters)",
+            "onnx": {"file": onnx_path.name, "opset": 17, "input": "image",
+                     "input_layout": "NCHW float32 RGB, (x / 255 - mean) / std",
+                     "output": "likelihoods", "output_layout": "NCHW float32 softmax"},
+            "classes": ["background", *catalog.names],
+            "colours_rgb": [list(catalog.background_rgb), *[list(t.label_rgb)
+                                                           for t in catalog.types]],
+            "normalisation": {"mean": [round(float(v), 6) for v in mean],
+                              "std": [round(float(v), 6) for v in std]},
+            "px_per_cm": args.px_per_cm,
+            "camera_px_per_cm": CAMERA_PX_PER_CM,
+            "tile_px": 256,
+            "tile_overlap_px": 32,
+            "training": {
+                "tool": "tools/train_segmentation.py",
+                "data": f"{len(samples)} twin-camera images of {args.cycles} random protocol"
+                        f" gardens (two of each type, half of them pruned), days {args.days},"
+                        " rendered at 11.6 px/cm by drivers/sim and reduced to model scale",
+                "seed": args.seed, "iterations": args.iterations, "batch": args.batch,
+                "patch_px": args.patch, "lr": args.lr,
+                "augmentation": "shift, rotation, flip, colour jitter, noise, leaf overlays",
+                "loss": "class-weighted cross-entropy (1 / sqrt(frequency))",
+                "final_loss": round(float(loss_avg or 0.0), 5),
+            },
+            "metrics": {},
+        }
+        write_card(onnx_path.with_suffix(".json"), card)
+        print(f"exported {onnx_path} and its card")
+        if args.int8:
+            tiles = []
+            for s in samples[:: max(1, len(samples) // 16)]:
+                img = (s.image_rgb[:256, :256].astype(np.float32) / 255 - mean) / std
+                tiles.append(img.transpose(2, 0, 1))
+            int8_path = onnx_path.with_name(onnx_path.stem + "_int8.onnx")
+            quantize_int8(onnx_path, int8_path, tiles)
+            card8 = {**card, "name": int8_path.stem,
+                     "onnx": {**card["onnx"], "file": int8_path.name},  # type: ignore[dict-item]
+                     "quantisation": "static int8 QDQ, per-channel weights,"
+                                     f" calibrated on {len(tiles)} training tiles"}
+            write_card(int8_path.with_suffix(".json"), card8)
+            print(f"exported {int8_path} and its card")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
