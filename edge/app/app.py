@@ -24,6 +24,7 @@ import asyncio
 import concurrent.futures
 import contextlib
 import datetime as dt
+import functools
 import logging
 import threading
 import time
@@ -149,6 +150,9 @@ class GardenApp:
         self._last_capture: tuple[int, dt.datetime, Capture] | None = None
         self._tasks: list[asyncio.Task[Any]] = []
         self._spawned: set[asyncio.Task[Any]] = set()
+        self._journal_pool = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="pp-journal")
+        self._journal_pool_closed = False
         self._stuck_reported = False
         self.healthy = True
         self.stopped = asyncio.Event()
@@ -170,6 +174,7 @@ class GardenApp:
         self._restore_tracker()
         self.machinery.on_link_state(self._on_link_state)
         self._record_missed(self.clock.now())
+        await self._j(lambda: None)  # the missed days are written before the app runs
         self.machine.to(AppState.IDLE, "hardware up")
         self._tasks = [asyncio.create_task(self._scheduler(), name="scheduler"),
                        asyncio.create_task(self._health(), name="health")]
@@ -200,8 +205,30 @@ class GardenApp:
         if self.mqtt is not None:
             self._publish_state()
             await asyncio.to_thread(self.mqtt.stop)
-        self.journal.close()
+        await self._j(self.journal.close)
+        self._journal_pool_closed = True
+        self._journal_pool.shutdown(wait=True)
         self.stopped.set()
+
+    # -- the journal, off the loop ---------------------------------------------------------
+
+    async def _j(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Run a journal call in the journal's thread: its fsync (synchronous=FULL) never
+        blocks the loop, so an e-stop is never held up behind a write."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._journal_pool,
+                                          functools.partial(fn, *args, **kwargs))
+
+    def _j_soon(self, fn: Callable[..., Any], *args: Any) -> None:
+        """Queue a journal write from synchronous code (kept in order with _j's)."""
+        if self.journal.closed or self._journal_pool_closed:
+            return
+
+        def done(future: concurrent.futures.Future[Any]) -> None:
+            if future.exception() is not None:
+                log.error("journal write failed: %s", future.exception())
+
+        self._journal_pool.submit(fn, *args).add_done_callback(done)
 
     # -- state and reporting ---------------------------------------------------------------
 
@@ -235,8 +262,7 @@ class GardenApp:
 
     def _error(self, source: str, message: str, day: int | None = None) -> None:
         self.status.last_error = f"{source}: {message}"
-        if not self.journal.closed:
-            self.journal.record_error(source, message, self.cycle, day)
+        self._j_soon(self.journal.record_error, source, message, self.cycle, day)
         self._event("error", source=source, message=message, day=day)
         self._publish_state()
 
@@ -347,6 +373,11 @@ class GardenApp:
     def _plant_ids(self) -> set[str]:
         return {p.id for p in self.placement.plants}
 
+    @property
+    def busy(self) -> bool:
+        """Whether an action (or the clean-up of a cancelled one) is still running."""
+        return self._action is not None and not self._action.done()
+
     # -- pause, resume, e-stop, unlock -----------------------------------------------------
 
     def pause(self) -> None:
@@ -456,32 +487,34 @@ class GardenApp:
         for plant in order:
             name = f"{action}@{stamp}" if stamp else action
             key = action_key(self.cycle, day, plant.id, name)
-            status = self.journal.plan(key, self.cycle, day, plant.id, name, {"dose_ml": dose})
+            status = await self._j(self.journal.plan,
+                                   key, self.cycle, day, plant.id, name, {"dose_ml": dose})
             if status in ("done", "interrupted"):
                 skipped.append(plant.id)
                 continue
             while True:
                 await self._checkpoint()
                 self._set_action("irrigating", plant.id)
-                self.journal.start(key)
+                await self._j(self.journal.start, key)
                 try:
                     record = await self._tool_step(self.machinery.irrigate(
                         {plant.id: plant.seed_cm}, dose, half=half))
                 except Paused:
-                    self.journal.finish(key, "cancelled", error="paused")
+                    await self._j(self.journal.finish, key, "cancelled", error="paused")
                     continue
                 except asyncio.CancelledError:
-                    self.journal.finish(key, "cancelled", error=self._why_cancelled())
+                    await self._j(self.journal.finish,
+                                  key, "cancelled", error=self._why_cancelled())
                     raise
                 except (SequenceFailed, ToolError, FarmbotError) as exc:
                     result = exc.record.to_dict() if isinstance(exc, SequenceFailed) else None
-                    self.journal.finish(key, "failed", result, str(exc))
+                    await self._j(self.journal.finish, key, "failed", result, str(exc))
                     self._error("irrigation", f"{plant.id}: {exc}", day)
                     failed.append(plant.id)
                     break
                 ml = sum(d.dose_ml for d in record.doses)
-                self.journal.finish(key, "done", record.to_dict())
-                self.journal.save_dose(key, self.cycle, day, plant.id, ml)
+                await self._j(self.journal.finish, key, "done", record.to_dict())
+                await self._j(self.journal.save_dose, key, self.cycle, day, plant.id, ml)
                 self._event("irrigated", day=day, plant=plant.id, dose_ml=ml, key=key)
                 given.append(plant.id)
                 break
@@ -505,11 +538,11 @@ class GardenApp:
             capture = await self.camera.capture()
         except CameraError as exc:
             self._last_capture = None
-            self.journal.record_image(self.cycle, day, None, "refused", str(exc))
+            await self._j(self.journal.record_image, self.cycle, day, None, "refused", str(exc))
             self._error("camera", str(exc), day)
             return None
         path = await self.worker.run("archive", self._archive, capture, day)
-        self.journal.record_image(self.cycle, day, str(path), "ok", None,
+        await self._j(self.journal.record_image, self.cycle, day, str(path), "ok", None,
                                   capture.taken_at.isoformat())
         self._last_capture = (day, self.clock.now(), capture)
         self._event("captured", day=day, path=str(path))
@@ -549,17 +582,17 @@ class GardenApp:
             self._error("estimation", str(exc), day)
             self._event("estimation failed", day=day, reason=str(exc))
             return None
-        self.journal.save_state(self.cycle, day, estimate.state.to_dict(),
+        await self._j(self.journal.save_state, self.cycle, day, estimate.state.to_dict(),
                                 self.config.perception.segmentation)
-        self.journal.save_track(self.cycle, day, estimate.tracker_output)
+        await self._j(self.journal.save_track, self.cycle, day, estimate.tracker_output)
         metrics = {"coverage": round(float(estimate.metrics.coverage), 4),
                    "diversity": round(float(estimate.metrics.diversity), 4)}
         self.status.last_metrics = {"day": day, **metrics}
         self._event("state estimated", day=day, **metrics)
         return estimate.state
 
-    def _state_of(self, day: int) -> GardenState | None:
-        found = self.journal.latest_state(self.cycle)
+    async def _state_of(self, day: int) -> GardenState | None:
+        found = await self._j(self.journal.latest_state, self.cycle)
         if found is None or found[0] != day:
             return None
         return GardenState.from_dict(found[1])
@@ -571,9 +604,9 @@ class GardenApp:
         choose point, move, measure, cut, verify. Finished cuts are never repeated."""
         tool = tool or self.config.garden.tool
         action = "prune-manual" if manual else "prune"
-        planned = [] if manual else self._planned(day, action)
+        planned = [] if manual else await self._planned(day, action)
         if not planned:
-            state = self._state_of(day)
+            state = await self._state_of(day)
             if state is None:
                 state = await self.estimate(day)
             if state is None:
@@ -590,7 +623,8 @@ class GardenApp:
             stamp = self.clock.now().strftime("%H%M%S") if manual else None
             name = f"{action}@{stamp}" if stamp else action
             for cut in planned:
-                self.journal.plan(action_key(self.cycle, day, cut.plant, name), self.cycle, day,
+                await self._j(self.journal.plan,
+                              action_key(self.cycle, day, cut.plant, name), self.cycle, day,
                                   cut.plant, name, {**cut.to_dict(), "tool": tool})
             self._event("prunes planned", day=day, plants=[c.plant for c in planned])
             keys = [action_key(self.cycle, day, c.plant, name) for c in planned]
@@ -599,7 +633,7 @@ class GardenApp:
         self.machine.to(AppState.PRUNING, f"pruning {len(planned)} plants on day {day}")
         done, failed, skipped = [], [], []
         for cut, key in zip(planned, keys, strict=True):
-            if self.journal.is_done(key):
+            if await self._j(self.journal.is_done, key):
                 skipped.append(cut.plant)
                 continue
             outcome = await self._prune_one(day, cut, key, tool)
@@ -608,8 +642,8 @@ class GardenApp:
         return {"ok": not failed, "day": day, "pruned": done, "failed": failed,
                 "skipped": skipped, **({"reason": f"cuts failed: {failed}"} if failed else {})}
 
-    def _planned(self, day: int, action: str) -> list[PlannedPrune]:
-        rows = [r for r in self.journal.actions(self.cycle, day, action) if r.plan]
+    async def _planned(self, day: int, action: str) -> list[PlannedPrune]:
+        rows = [r for r in await self._j(self.journal.actions, self.cycle, day, action) if r.plan]
         return [PlannedPrune.from_dict(r.plan) for r in rows if r.plan is not None]
 
     async def _prune_one(self, day: int, cut: PlannedPrune, key: str, tool: str) -> bool:
@@ -617,34 +651,38 @@ class GardenApp:
         while True:
             await self._checkpoint()
             self._set_action("pruning", cut.plant)
-            self.journal.start(key)
+            await self._j(self.journal.start, key)
             try:
                 record = await self._tool_step(self.machinery.prune(
                     cut.center_cm, cut.point_cm, tool, half=half))
             except Paused:
-                self.journal.finish(key, "cancelled", error="paused: the step was aborted")
+                await self._j(self.journal.finish,
+                              key, "cancelled", error="paused: the step was aborted")
                 self._event("prune paused", day=day, plant=cut.plant, key=key)
                 continue
             except asyncio.CancelledError:
-                self.journal.finish(key, "cancelled", error=self._why_cancelled())
+                await self._j(self.journal.finish, key, "cancelled", error=self._why_cancelled())
                 raise
             except (SequenceFailed, ToolError, FarmbotError) as exc:
                 result = exc.record.to_dict() if isinstance(exc, SequenceFailed) else None
-                self.journal.finish(key, "failed", result, str(exc))
+                await self._j(self.journal.finish, key, "failed", result, str(exc))
                 if result is not None:
-                    self.journal.save_prune(key, self.cycle, day, cut.plant, "failed", result)
+                    await self._j(self.journal.save_prune,
+                                  key, self.cycle, day, cut.plant, "failed", result)
                 self._error("prune", f"{cut.plant}: {exc}", day)
                 return False
             verified = record.outcome == "done" and any(
                 s.name == "lower" and s.ok for s in record.steps)
             doc = record.to_dict()
             if not verified:
-                self.journal.finish(key, "failed", doc, "the cut could not be verified")
-                self.journal.save_prune(key, self.cycle, day, cut.plant, "unverified", doc)
+                await self._j(self.journal.finish,
+                              key, "failed", doc, "the cut could not be verified")
+                await self._j(self.journal.save_prune,
+                              key, self.cycle, day, cut.plant, "unverified", doc)
                 self._error("prune", f"{cut.plant}: the cut could not be verified", day)
                 return False
-            self.journal.finish(key, "done", doc)
-            self.journal.save_prune(key, self.cycle, day, cut.plant, "done", doc)
+            await self._j(self.journal.finish, key, "done", doc)
+            await self._j(self.journal.save_prune, key, self.cycle, day, cut.plant, "done", doc)
             if self.twin is not None:
                 self.twin.cut(cut.plant, cut.rate)
             self._event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
@@ -670,8 +708,8 @@ class GardenApp:
 
     def _missed(self, task: Occurrence, reason: str) -> None:
         log.warning("task %s missed: %s", task.key, reason)
-        self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "missed",
-                              reason)
+        self._j_soon(self.journal.set_task, self.cycle, task.key, task.day, task.kind, task.at,
+                     "missed", reason)
         self._event("missed", task=task.key, day=task.day, kind=task.kind, reason=reason)
 
     async def _scheduler(self) -> None:
@@ -681,7 +719,8 @@ class GardenApp:
         grace = dt.timedelta(minutes=self.config.schedule.grace_min)
         backlog = [t for t in self.schedule.between(cursor - grace, cursor)
                    if t.kind != "capture"
-                   and self.journal.task_status(self.cycle, t.key) not in ("done", "missed")]
+                   and await self._j(self.journal.task_status,
+                                     self.cycle, t.key) not in ("done", "missed")]
         for task in sorted(backlog):
             await self._run_task(task)
         while True:
@@ -701,7 +740,7 @@ class GardenApp:
                 await self._run_task(task)
 
     async def _run_task(self, task: Occurrence) -> None:
-        if self.journal.task_status(self.cycle, task.key) in ("done", "missed"):
+        if await self._j(self.journal.task_status, self.cycle, task.key) in ("done", "missed"):
             return
         while True:
             now = self.clock.now()
@@ -714,7 +753,8 @@ class GardenApp:
             deadline = task.at + dt.timedelta(minutes=self.config.schedule.grace_min)
             await self.clock.sleep_until(min(deadline, now + dt.timedelta(seconds=60)))
             await asyncio.sleep(0.05)
-        self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "running")
+        await self._j(self.journal.set_task,
+                      self.cycle, task.key, task.day, task.kind, task.at, "running")
         try:
             if task.kind == "irrigate":
                 result = await self._run_action(self.irrigate(task.day))
@@ -731,28 +771,31 @@ class GardenApp:
         except asyncio.CancelledError:
             if self.machine.state == AppState.STOPPING:
                 raise
-            self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "failed",
+            await self._j(self.journal.set_task,
+                          self.cycle, task.key, task.day, task.kind, task.at, "failed",
                                   self._why_cancelled())
             return
         except Exception as exc:
             log.exception("task %s failed", task.key)
             self._error("schedule", f"{task.key}: {type(exc).__name__}: {exc}", task.day)
-            self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at, "failed",
+            await self._j(self.journal.set_task,
+                          self.cycle, task.key, task.day, task.kind, task.at, "failed",
                                   str(exc))
             return
-        self.journal.set_task(self.cycle, task.key, task.day, task.kind, task.at,
+        await self._j(self.journal.set_task, self.cycle, task.key, task.day, task.kind, task.at,
                               "done" if ok else "failed", reason)
         if task.kind == "prune" or (task.kind == "estimate"
                                     and not self.schedule.is_prune_day(task.day)):
-            self._day_summary(task.day)
+            await self._day_summary(task.day)
 
     async def _estimate_action(self, day: int) -> GardenState | None:
         return await self.estimate(day)
 
-    def _day_summary(self, day: int) -> None:
-        doses = [r for r in self.journal.rows("doses", self.cycle, day)]
-        prunes = [r for r in self.journal.rows("prunes", self.cycle, day)]
-        tasks = {r["key"]: r["status"] for r in self.journal.rows("tasks", self.cycle)
+    async def _day_summary(self, day: int) -> None:
+        doses = [r for r in await self._j(self.journal.rows, "doses", self.cycle, day)]
+        prunes = [r for r in await self._j(self.journal.rows, "prunes", self.cycle, day)]
+        tasks = {r["key"]: r["status"] for r in await self._j(self.journal.rows,
+                                                              "tasks", self.cycle)
                  if r["day"] == day}
         self._event("day summary", day=day, date=self.schedule.date_of(day).isoformat(),
                     water_ml=sum(r["dose_ml"] for r in doses),

@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import json
 import logging
+import socket
 import ssl
 import threading
 from collections.abc import Callable
@@ -78,6 +80,7 @@ class MqttBridge:
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
         client.on_message = self._on_message
+        client.on_socket_open = _no_delay
         self.client = client
 
     # -- life cycle ------------------------------------------------------------------------
@@ -211,6 +214,13 @@ class MqttBridge:
             self.loop.call_soon_threadsafe(self.on_command, name, payload)
         except RuntimeError:
             log.warning("MQTT command %s arrived after the loop closed", name)
+
+
+def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
+    """TCP_NODELAY: a reply or state is sent at once, not held back by Nagle's algorithm
+    (which costs about 40 ms against a delayed ACK)."""
+    with contextlib.suppress(AttributeError, OSError):
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def _dump(doc: dict[str, Any]) -> str:
