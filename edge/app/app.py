@@ -25,6 +25,7 @@ import concurrent.futures
 import contextlib
 import datetime as dt
 import functools
+import json
 import logging
 import threading
 import time
@@ -51,11 +52,12 @@ from edge.app.hardware import Machinery
 from edge.app.journal import Journal, action_key
 from edge.app.machine import AppState, Machine
 from edge.app.mqtt import MqttBridge
-from edge.app.planner import PlannedPrune, plan_one, plan_session
+from edge.app.planner import PlannedPrune, Sensing, plan_one, plan_session
 from edge.app.schedule import GardenSchedule, Occurrence
 from edge.app.twin import TwinGarden
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
+from edge.perception.prunepoints import PrunePointModel
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -125,7 +127,8 @@ class GardenApp:
     def __init__(self, config: AppConfig, *, clock: Clock, machinery: Machinery,
                  camera: CameraSource, estimator: StateEstimator, journal: Journal,
                  placement: Placement, params: ParameterSet, twin: TwinGarden | None = None,
-                 mqtt: bool = True, notify: Callable[[str], None] | None = None) -> None:
+                 prune_model: PrunePointModel | None = None, mqtt: bool = True,
+                 notify: Callable[[str], None] | None = None) -> None:
         self.config = config
         self.clock = clock
         self.machinery = machinery
@@ -135,6 +138,8 @@ class GardenApp:
         self.placement = placement
         self.params = params
         self.twin = twin
+        self.prune_model = prune_model
+        self._sensing: Sensing | None = None
         self.schedule = GardenSchedule(config.garden, config.schedule)
         self.machine = Machine()
         self.worker = Worker()
@@ -588,6 +593,11 @@ class GardenApp:
         metrics = {"coverage": round(float(estimate.metrics.coverage), 4),
                    "diversity": round(float(estimate.metrics.diversity), 4)}
         self.status.last_metrics = {"day": day, **metrics}
+        if estimate.labels is not None:
+            bed = self.placement.bed
+            h, w = capture.image_bgr.shape[:2]
+            self._sensing = Sensing(day, capture.image_bgr, estimate.labels,
+                                    (w / bed.width_cm, h / bed.height_cm))
         self._event("state estimated", day=day, **metrics)
         return estimate.state
 
@@ -614,12 +624,18 @@ class GardenApp:
                         f"{self.status.last_error}"}
             self.machine.to(AppState.PLANNING, f"planning the prunes of day {day}")
             self._set_action("planning")
+            history = await self._history(day)
             if plant is not None:
-                one = plan_one(state, plant, rate or 0.15, "prune command")
+                one = await self.worker.run(
+                    "planning", functools.partial(
+                        plan_one, state, plant, rate or 0.15, "prune command", history=history,
+                        sensing=self._sensing, model=self.prune_model))
                 planned = [one] if one else []
             else:
-                planned = await self.worker.run("planning", plan_session, state,
-                                                self.config.garden.policy, self.params, day)
+                planned = await self.worker.run(
+                    "planning", functools.partial(
+                        plan_session, state, self.config.garden.policy, self.params, day,
+                        history=history, sensing=self._sensing, model=self.prune_model))
             stamp = self.clock.now().strftime("%H%M%S") if manual else None
             name = f"{action}@{stamp}" if stamp else action
             for cut in planned:
@@ -641,6 +657,13 @@ class GardenApp:
         self._event("prune session", day=day, pruned=done, failed=failed, skipped=skipped)
         return {"ok": not failed, "day": day, "pruned": done, "failed": failed,
                 "skipped": skipped, **({"reason": f"cuts failed: {failed}"} if failed else {})}
+
+    async def _history(self, day: int) -> list[GardenState]:
+        """The journaled states of the days before `day` (the last history_days)."""
+        rows = await self._j(self.journal.rows, "states", self.cycle)
+        earlier = sorted((r for r in rows if r["day"] < day), key=lambda r: r["day"])
+        keep = earlier[-self.config.perception.history_days:]
+        return [GardenState.from_dict(json.loads(r["state"])) for r in keep]
 
     async def _planned(self, day: int, action: str) -> list[PlannedPrune]:
         rows = [r for r in await self._j(self.journal.actions, self.cycle, day, action) if r.plan]

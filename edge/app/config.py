@@ -197,12 +197,17 @@ class PerceptionConfig(_Model):
     """How a capture becomes a GardenState: segmentation, then bounding-disk tracking.
 
     `segmentation = "onnx"` runs the exported model (`model`); `"twin-truth"` takes the
-    twin camera's exact label map (only with camera.source = "twin").
+    twin camera's exact label map (only with camera.source = "twin"). Prune points come from
+    the heatmap model (`prune_points = "model"`, `prune_point_model`) or the baseline.
+    Relative model paths are relative to the configuration file's folder.
     """
 
     segmentation: Literal["onnx", "twin-truth"] = "twin-truth"
     model: Path = Path("models/segmentation.onnx")
     tracker: Literal["bfs", "kmeans", "mixed"] = "mixed"
+    prune_points: Literal["model", "baseline"] = "baseline"
+    prune_point_model: Path = Path("models/prunepoints.onnx")
+    history_days: int = Field(5, ge=2, le=30, description="states used for the shrink trend")
 
 
 class ServiceConfig(_Model):

@@ -29,11 +29,13 @@ class EstimationError(Exception):
 
 @dataclass(frozen=True)
 class Estimate:
-    """The day's tracked state, the tracker's per-plant output, and the image's metrics."""
+    """The day's tracked state, the tracker's per-plant output, the image's metrics, and the
+    label map it came from (0 soil, catalog label ids; it spans the bed)."""
 
     state: GardenState
     tracker_output: dict[str, Any]
     metrics: GardenMetrics
+    labels: np.ndarray | None = None
 
 
 class StateEstimator(Protocol):
@@ -96,7 +98,7 @@ class TrackingEstimator:
         frame = LabelFrame.for_bed(labels, self.placement.bed, day)
         tracked = self.tracker.update(frame)
         metrics = metrics_from_labels(labels, self.placement.type_names)
-        return Estimate(tracked.garden, tracked.to_dict(), metrics)
+        return Estimate(tracked.garden, tracked.to_dict(), metrics, labels)
 
     def restore(self, state: GardenState) -> None:
         """Continue from a journaled state: the tracker's prior becomes `state`."""

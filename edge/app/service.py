@@ -31,6 +31,8 @@ from edge.app.twin import TwinGarden
 from edge.errors import UserError
 from edge.garden.state import PLACEMENTS, Placement, load_placement
 from edge.garden.types import ParameterSet, load_parameter_set
+from edge.perception.model_card import ModelError
+from edge.perception.prunepoints import PrunePointModel
 
 log = logging.getLogger(__name__)
 
@@ -90,21 +92,27 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
         camera = open_camera(config.camera.source, timeout_s=config.camera.timeout_s,
                              max_age_s=config.camera.max_age_s, auth=auth,
                              twin_render=twin.render if twin else None, now=clock.now)
-        model = config.data_path(config.perception.model) if base_dir is None else (
-            config.perception.model if config.perception.model.is_absolute()
-            else base_dir / config.perception.model)
+        def model_path(path: Path) -> Path:
+            return path if path.is_absolute() or base_dir is None else base_dir / path
+
         try:
             estimator = TrackingEstimator(
                 placement, params, segmentation=config.perception.segmentation,
-                tracker=config.perception.tracker, model_path=model,
+                tracker=config.perception.tracker,
+                model_path=model_path(config.perception.model),
                 px_per_cm=config.camera.px_per_cm)
-        except EstimationError as exc:
+            prune_model = None
+            if config.perception.prune_points == "model":
+                prune_model = PrunePointModel.load(
+                    model_path(config.perception.prune_point_model))
+        except (EstimationError, ModelError, OSError) as exc:
             raise UserError(f"perception: {exc}") from None
         hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory)
         await hardware.start()
         return GardenApp(config, clock=clock, machinery=hardware, camera=camera,
                          estimator=estimator, journal=journal, placement=placement,
-                         params=params, twin=twin, notify=sd_notify)
+                         params=params, twin=twin, prune_model=prune_model,
+                         notify=sd_notify)
     except BaseException:
         if hardware is not None:
             with contextlib.suppress(Exception):
