@@ -152,6 +152,7 @@ class GardenApp:
         self._step: asyncio.Task[Any] | None = None
         self._resume = asyncio.Event()
         self._resume.set()
+        self._transitioned = asyncio.Event()
         self._last_capture: tuple[int, dt.datetime, Capture] | None = None
         self._tasks: list[asyncio.Task[Any]] = []
         self._spawned: set[asyncio.Task[Any]] = set()
@@ -272,6 +273,7 @@ class GardenApp:
         self._publish_state()
 
     def _on_transition(self, old: AppState, new: AppState, reason: str) -> None:
+        self._transitioned.set()
         self._event("transition", old=old.value, new=new.value, reason=reason)
         self._publish_state()
 
@@ -773,9 +775,11 @@ class GardenApp:
             if self.machine.state == AppState.IDLE and (self._action is None
                                                         or self._action.done()):
                 break
-            deadline = task.at + dt.timedelta(minutes=self.config.schedule.grace_min)
-            await self.clock.sleep_until(min(deadline, now + dt.timedelta(seconds=60)))
-            await asyncio.sleep(0.05)
+            # busy (a commanded action, paused, e-stopped): wait for the next transition
+            # (real seconds, whatever the clock), then look at the time again
+            self._transitioned.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._transitioned.wait(), 1.0)
         await self._j(self.journal.set_task,
                       self.cycle, task.key, task.day, task.kind, task.at, "running")
         try:

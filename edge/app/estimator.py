@@ -102,12 +102,4 @@ class TrackingEstimator:
 
     def restore(self, state: GardenState) -> None:
         """Continue from a journaled state: the tracker's prior becomes `state`."""
-        from edge.tracking import PRIOR, TrackedState
-
-        ids = [p.id for p in self.placement.plants]
-        restored = TrackedState(state, dict.fromkeys(ids, PRIOR), dict.fromkeys(ids, 1.0))
-        restore = getattr(self.tracker, "restore", None)
-        if callable(restore):
-            restore(restored)
-        else:  # edge.tracking has no public restore yet: its state is a plain attribute
-            self.tracker._state = restored
+        self.tracker.resume(state)

@@ -213,3 +213,18 @@ async def test_valve_on_a_gpio_mock_pin(make_app, probe: Probe) -> None:
     assert done.json()["detail"]["watered"] == ["kale_1"]
     assert [s.state for s in pin.states] == [False, True, False]
     assert app.journal.rows("doses")[0]["dose_ml"] == 100.0
+
+
+async def test_a_scheduled_task_waits_for_a_commanded_one(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 8, 59))
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("irrigate", json.dumps({"dose_ml": 50}))
+    await probe.wait_for("cmd/irrigate/result", result("irrigate", "accepted"))
+    await until(lambda: app.machine.state == AppState.IRRIGATING)
+    app.clock.jump_to(local(31, 9, 0))  # the daily irrigation falls due while busy
+    await probe.wait_for("cmd/irrigate/result", result("irrigate", "done"), timeout_s=30)
+    await until(lambda: app.journal.task_status(1, "irrigate@31") == "done", timeout_s=30)
+    doses = sorted((r["plant"], r["dose_ml"]) for r in app.journal.rows("doses"))
+    assert [d for d in doses if d[1] == 50.0] == [(p, 50.0) for p in sorted(
+        ("kale_1", "borage_1", "kale_2", "turnip_1"))]
+    assert len([d for d in doses if d[1] == 200.0]) == 4
