@@ -301,6 +301,10 @@ class GardenApp:
             command = parse_command(name, payload)
         except CommandError as exc:
             log.warning("malformed command %s: %s (payload %r)", name, exc, payload[:200])
+            if name == "estop":  # stopped all the same: say so, and what was wrong
+                self._reply(name, reply(name, "done", reason=f"e-stopped; payload ignored: "
+                                                              f"{exc}"))
+                return
             self._reply(name, reply(name, "error", reason=str(exc)))
             return
         cid = command.id
@@ -310,8 +314,8 @@ class GardenApp:
         refusal = self.machine.refusal(name)
         if refusal is None and name in ("prune", "irrigate", "capture") and \
                 self._action is not None and not self._action.done():
-            refusal = f"cannot trigger {name}: a scheduled {self.status.action or 'action'} " \
-                      "is running; wait until idle"
+            refusal = f"cannot trigger {name}: {self.status.action or 'an action'} is still " \
+                      "running; wait until idle"
         if refusal is not None:
             log.info("command %s refused: %s", name, refusal)
             self._reply(name, reply(name, "refused", cid, refusal))

@@ -79,8 +79,9 @@ async def test_capture_command_and_malformed_commands(make_app, probe: Probe) ->
 async def test_refused_while_estopped_then_unlock(make_app, probe: Probe) -> None:
     app = await make_app(local(31, 12))
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
-    probe.command("estop")
-    await probe.wait_for("cmd/estop/result", result("estop", "done"))
+    probe.command("estop", b"{garbled")  # a malformed e-stop still stops
+    done = await probe.wait_for("cmd/estop/result", result("estop", "done"))
+    assert "payload ignored" in done.json()["reason"]
     assert app.machine.state == AppState.ESTOPPED
     assert app.machinery.emulator.estopped
     probe.command("prune")
