@@ -254,10 +254,11 @@ class OpenCVSource:
 
 
 class TwinSource:
-    """The digital twin's overhead camera: `render()` returns (image_bgr, labels) of the
-    simulated garden now; it runs in a worker thread (rendering is heavy)."""
+    """A digital twin's camera: `render()` returns (image_bgr, labels or None) of the
+    simulated garden now (the overhead view, or an on-board view); it runs in a worker
+    thread (rendering is heavy)."""
 
-    def __init__(self, render: Callable[[], tuple[np.ndarray, np.ndarray]], *,
+    def __init__(self, render: Callable[[], tuple[np.ndarray, np.ndarray | None]], *,
                  now: Callable[[], dt.datetime] = _utc_now) -> None:
         self.render = render
         self.name = "twin"
@@ -285,7 +286,7 @@ class TwinSource:
 
 def open_camera(spec: str, *, timeout_s: float = 10.0, max_age_s: float = 900.0,
                 auth: tuple[str, str] | None = None,
-                twin_render: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
+                twin_render: Callable[[], tuple[np.ndarray, np.ndarray | None]] | None = None,
                 now: Callable[[], dt.datetime] = _utc_now) -> CameraSource:
     """The camera source `spec` names (see the module docstring); ValueError for a bad spec."""
     if spec.startswith(("http://", "https://")):

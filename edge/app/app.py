@@ -27,6 +27,7 @@ import datetime as dt
 import functools
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -58,6 +59,7 @@ from edge.app.twin import TwinGarden
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 from edge.perception.prunepoints import PrunePointModel
+from edge.perception.servo import Localiser, OnboardCameraModel, servo_to
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -127,7 +129,9 @@ class GardenApp:
     def __init__(self, config: AppConfig, *, clock: Clock, machinery: Machinery,
                  camera: CameraSource, estimator: StateEstimator, journal: Journal,
                  placement: Placement, params: ParameterSet, twin: TwinGarden | None = None,
-                 prune_model: PrunePointModel | None = None, mqtt: bool = True,
+                 prune_model: PrunePointModel | None = None,
+                 onboard: CameraSource | None = None,
+                 onboard_model: OnboardCameraModel | None = None, mqtt: bool = True,
                  notify: Callable[[str], None] | None = None) -> None:
         self.config = config
         self.clock = clock
@@ -139,6 +143,8 @@ class GardenApp:
         self.params = params
         self.twin = twin
         self.prune_model = prune_model
+        self.onboard = onboard
+        self.onboard_model = onboard_model
         self._sensing: Sensing | None = None
         self.schedule = GardenSchedule(config.garden, config.schedule)
         self.machine = Machine()
@@ -682,8 +688,9 @@ class GardenApp:
             self._set_action("pruning", cut.plant)
             await self._j(self.journal.start, key)
             try:
+                point_cm, servo = await self._servo(day, cut)
                 record = await self._tool_step(self.machinery.prune(
-                    cut.center_cm, cut.point_cm, tool, half=half))
+                    cut.center_cm, point_cm, tool, half=half))
             except Paused:
                 await self._j(self.journal.finish,
                               key, "cancelled", error="paused: the step was aborted")
@@ -702,7 +709,7 @@ class GardenApp:
                 return False
             verified = record.outcome == "done" and any(
                 s.name == "lower" and s.ok for s in record.steps)
-            doc = record.to_dict()
+            doc = {**record.to_dict(), "servo": servo}
             if not verified:
                 await self._j(self.journal.finish,
                               key, "failed", doc, "the cut could not be verified")
@@ -715,9 +722,45 @@ class GardenApp:
             if self.twin is not None:
                 self.twin.cut(cut.plant, cut.rate)
             self._event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
-                        point_cm=list(cut.point_cm), rate=cut.rate,
+                        point_cm=list(point_cm), rate=cut.rate,
+                        servo_error_cm=servo.get("error_cm"),
                         depth_cm=record.depth_cm, duration_s=round(record.duration_s, 3))
             return True
+
+    async def _servo(self, day: int, cut: PlannedPrune
+                     ) -> tuple[tuple[float, float], dict[str, Any]]:
+        """Visual servoing (seed paper VI-B): bring the on-board camera over the planned
+        point by NCC against the day's overhead image; the point to cut at (the converged
+        command, else the planned point) and what happened."""
+        if self.onboard is None or self.onboard_model is None:
+            return cut.point_cm, {"used": False, "reason": "servoing is off"}
+        sensing = self._sensing
+        if sensing is None or sensing.day != day:
+            return cut.point_cm, {"used": False, "reason": "no overhead image of the day"}
+        half = self.config.garden.half
+        self._set_action("servoing", cut.plant)
+        localiser = await self.worker.run("localiser", Localiser, sensing.image_bgr,
+                                          sensing.px_per_cm, self.onboard_model)
+
+        async def move(point_cm: tuple[float, float]) -> None:
+            await self.machinery.travel_over(point_cm, half=half)
+
+        async def look() -> Any:
+            return (await self.onboard.capture()).image_bgr  # type: ignore[union-attr]
+
+        try:
+            result = await self._tool_step(servo_to(cut.point_cm, cut.point_cm, move, look,
+                                                    localiser.localise))
+        except CameraError as exc:
+            self._error("servo", f"{cut.plant}: on-board camera: {exc}", day)
+            return cut.point_cm, {"used": True, "converged": False, "reason": str(exc)}
+        detail = {"used": True, **result.to_dict()}
+        commanded = (float(result.commanded_cm[0]), float(result.commanded_cm[1]))
+        if result.converged and math.dist(commanded, cut.center_cm) > 0.1:
+            return commanded, detail
+        log.warning("servoing for %s: %s; cutting at the planned point", cut.plant,
+                    result.reason)
+        return cut.point_cm, detail
 
     def _why_cancelled(self) -> str:
         state = self.machine.state

@@ -208,6 +208,21 @@ class PerceptionConfig(_Model):
     prune_points: Literal["model", "baseline"] = "baseline"
     prune_point_model: Path = Path("models/prunepoints.onnx")
     history_days: int = Field(5, ge=2, le=30, description="states used for the shrink trend")
+    servo: bool = Field(False, description="visual servoing with the on-board camera before "
+                                           "each cut")
+    onboard_camera: str = Field("twin", description="opencv:N or twin")
+    onboard_fov_deg: float = Field(62.2, ge=1, le=170, description="horizontal field of view")
+    onboard_width_px: int = Field(640, ge=8, le=10_000)
+    onboard_height_px: int = Field(480, ge=8, le=10_000)
+    onboard_camera_height_cm: float = Field(70.0, gt=0, le=500,
+                                            description="camera above the soil at z_safe")
+
+    @field_validator("onboard_camera")
+    @classmethod
+    def _onboard(cls, value: str) -> str:
+        if value != "twin" and not (value.startswith("opencv:") and len(value) > 7):
+            raise ValueError("use opencv:N or twin")
+        return value
 
 
 class ServiceConfig(_Model):
@@ -237,6 +252,9 @@ class AppConfig(_Model):
         if self.garden.half not in self.tools.halves:
             raise ValueError(f"garden.half {self.garden.half!r} is not one of tools.halves "
                              f"({sorted(self.tools.halves)})")
+        if self.perception.servo and self.perception.onboard_camera == "twin" and \
+                self.camera.source != "twin":
+            raise ValueError("perception.onboard_camera 'twin' needs camera.source 'twin'")
         if self.perception.segmentation == "twin-truth" and self.camera.source != "twin":
             raise ValueError("perception.segmentation 'twin-truth' needs camera.source 'twin'")
         if self.schedule.prune_first_day >= self.garden.cycle_days:

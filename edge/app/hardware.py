@@ -56,6 +56,14 @@ class Machinery(Protocol):
         """Abort the move in progress (the sequence then fails and makes itself safe)."""
         ...
 
+    async def travel_over(self, point_cm: Sequence[float], *, half: str) -> None:
+        """Put the gantry head over `point_cm` of bed half `half` at the safe height."""
+        ...
+
+    def head_cm(self, half: str) -> tuple[float, float] | None:
+        """Where the gantry head is, cm in bed half `half` (None: unknown)."""
+        ...
+
     def position_mm(self) -> tuple[float, float, float] | None:
         """The gantry's last known position (x, y, z) mm."""
         ...
@@ -151,6 +159,20 @@ class Hardware:
         elif self.link is not None:
             with contextlib.suppress(Exception):
                 self.link.emergency_stop()
+
+    async def travel_over(self, point_cm: Sequence[float], *, half: str) -> None:
+        """Tool-safe travel (tool raised, shears stowed) with the head over `point_cm`."""
+        tools = self._need()
+        x_mm, y_mm = tools.transform(half).to_gantry_mm(point_cm)
+        await tools.motion.travel_xy(x_mm, y_mm)
+
+    def head_cm(self, half: str) -> tuple[float, float] | None:
+        """The head's bed position from the firmware's last reported position."""
+        position = self.position_mm()
+        if position is None or self.tools is None:
+            return None
+        x_cm, y_cm = self.tools.transform(half).to_bed_cm(position[:2])
+        return float(x_cm), float(y_cm)
 
     def abort_motion(self) -> None:
         """`@` to the firmware: the move in progress stops (MoveAborted); the tool

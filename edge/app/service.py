@@ -20,7 +20,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from drivers.camera import open_camera
+from drivers.camera import CameraError, TwinSource, open_camera
+from drivers.sim import OnboardCamera
 from edge.app.app import GardenApp
 from edge.app.clock import Clock, WallClock
 from edge.app.config import AppConfig
@@ -33,6 +34,7 @@ from edge.garden.state import PLACEMENTS, Placement, load_placement
 from edge.garden.types import ParameterSet, load_parameter_set
 from edge.perception.model_card import ModelError
 from edge.perception.prunepoints import PrunePointModel
+from edge.perception.servo import OnboardCameraModel
 
 log = logging.getLogger(__name__)
 
@@ -108,11 +110,32 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
         except (EstimationError, ModelError, OSError) as exc:
             raise UserError(f"perception: {exc}") from None
         hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory)
+        onboard, onboard_model = None, None
+        perception = config.perception
+        if perception.servo:
+            resolution = (perception.onboard_width_px, perception.onboard_height_px)
+            onboard_model = OnboardCameraModel.from_fov(
+                perception.onboard_fov_deg, resolution, perception.onboard_camera_height_cm)
+            if perception.onboard_camera == "twin":
+                assert twin is not None
+                sim_camera = OnboardCamera(perception.onboard_fov_deg, resolution,
+                                           perception.onboard_camera_height_cm)
+                half = config.garden.half
+
+                def onboard_view() -> tuple[Any, None]:
+                    head = hardware.head_cm(half) if hardware is not None else None
+                    if head is None:
+                        raise CameraError("twin on-board: the gantry position is unknown")
+                    return twin.onboard(sim_camera, *head), None
+
+                onboard = TwinSource(onboard_view, now=clock.now)
+            else:
+                onboard = open_camera(perception.onboard_camera, now=clock.now)
         await hardware.start()
         return GardenApp(config, clock=clock, machinery=hardware, camera=camera,
                          estimator=estimator, journal=journal, placement=placement,
                          params=params, twin=twin, prune_model=prune_model,
-                         notify=sd_notify)
+                         onboard=onboard, onboard_model=onboard_model, notify=sd_notify)
     except BaseException:
         if hardware is not None:
             with contextlib.suppress(Exception):

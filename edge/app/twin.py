@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 
-from drivers.sim import GardenAppearance, render_overhead
+from drivers.sim import GardenAppearance, OnboardCamera, render_onboard, render_overhead
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
@@ -41,6 +41,13 @@ class TwinGarden:
             state = self.sim.state()
             frame = render_overhead(state, self.appearance, px_per_cm=self.px_per_cm)
         return frame.image_bgr, frame.labels
+
+    def onboard(self, camera: OnboardCamera, x_cm: float, y_cm: float) -> np.ndarray:
+        """What the on-board camera over (x_cm, y_cm) sees now (BGR)."""
+        with self._lock:
+            state = self.sim.state()
+            frame = render_overhead(state, self.appearance, px_per_cm=self.px_per_cm)
+        return render_onboard(frame, camera, x_cm, y_cm).image_bgr
 
     def cut(self, plant_id: str, rate: float) -> float:
         """The tools cut `plant_id` back by `rate`; its new radius, cm."""

@@ -209,7 +209,8 @@ def probe(broker: Broker) -> Iterator[Probe]:
 def config_toml(data_dir: Path, port: int, *, extra: str = "", placement: str | None = None,
                 camera: str = 'source = "twin"\ntwin_px_per_cm = 2.0\npx_per_cm = 2.0',
                 segmentation: str = "twin-truth", cycle_start: str = "2026-05-01",
-                cut_speed_pct: float = 100.0, prune_points: str = "baseline") -> str:
+                cut_speed_pct: float = 100.0, prune_points: str = "baseline",
+                servo: bool = False) -> str:
     """A fast test configuration as TOML text."""
     if placement is None:
         path = data_dir / "placement.json"
@@ -244,6 +245,7 @@ tracker = "kmeans"
 model = "{ROOT_DIR / 'models' / 'segmentation.onnx'}"
 prune_points = "{prune_points}"
 prune_point_model = "{ROOT_DIR / 'models' / 'prunepoints.onnx'}"
+servo = {str(servo).lower()}
 [service]
 data_dir = "{data_dir}"
 loop_tick_s = 0.2

@@ -38,3 +38,16 @@ async def test_baseline_prune_points_come_from_the_image(make_app, probe: Probe)
     center, point = plan["center_cm"], plan["point_cm"]
     assert 0 < ((point[0] - center[0]) ** 2 + (point[1] - center[1]) ** 2) ** 0.5 \
         < plan["radius_cm"]
+
+
+async def test_visual_servoing_before_the_cut_on_the_twin(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12, 5), servo=True,
+                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
+    assert app.onboard is not None
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
+    await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=60)
+    record = app.journal.rows("prunes")[0]
+    servo = json.loads(record["record"])["servo"]
+    assert servo["used"] and servo["iterations"] >= 1 and servo["converged"]
+    assert servo["steps"][0]["observed_cm"] is not None  # the on-board view was localised
