@@ -1,12 +1,13 @@
 """`polyprune run | check-config | journal`: the service and its companions.
 
-    polyprune run --config FILE [--sim-start ISO --sim-rate R]
+    polyprune run --config FILE [--sim-start ISO (--sim-rate R | --sim-auto)]
     polyprune check-config FILE                  exit 0 when valid, else the errors, exit 2
     polyprune journal list (--config FILE | --db FILE) [--table T] [--day N]
     polyprune journal export (--config FILE | --db FILE) --table T --format csv|json [-o OUT]
 
 `--sim-start` / `--sim-rate` run the service on a simulated clock (from that time, R
-simulated seconds per real second): the digital-twin demo and the tests use them.
+simulated seconds per real second); `--sim-auto` makes it jump from task to task (the
+digital-twin demo runs a 60-day cycle that way); the tests use them.
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--sim-start", help="simulated clock start (ISO 8601 with a zone)")
     run.add_argument("--sim-rate", type=float, default=1.0,
                      help="simulated seconds per real second (with --sim-start)")
+    run.add_argument("--sim-auto", action="store_true",
+                     help="with --sim-start: time stands still during actions and jumps to "
+                          "the next scheduled task when idle (a whole cycle in minutes)")
     run.set_defaults(func=_run)
 
     check = subparsers.add_parser("check-config", help="validate a configuration file")
@@ -70,8 +74,9 @@ def _run(args: argparse.Namespace) -> int:
             raise UserError("--sim-rate must be >= 0")
 
         async def main() -> int:
-            return await run_service(config, clock=SimClock(start, args.sim_rate),
-                                     base_dir=args.config.parent)
+            clock = SimClock(start, 0.0, auto_advance=True) if args.sim_auto else \
+                SimClock(start, args.sim_rate)
+            return await run_service(config, clock=clock, base_dir=args.config.parent)
 
         return asyncio.run(main())
     return asyncio.run(run_service(config, base_dir=args.config.parent))

@@ -58,11 +58,18 @@ class SimClock:
     """A simulated clock: `rate` simulated seconds per real second from `start`.
 
     `rate=0` stops it: time then moves only with `advance()` / `jump_to()`.
+    `auto_advance=True` (with rate 0) jumps to the time a sleeper waits for as soon as it
+    sleeps: time stands still while an action runs and skips the idle hours, so a 60-day
+    cycle takes only as long as its actions (the digital-twin demo).
     """
 
-    def __init__(self, start: dt.datetime, rate: float = 1.0) -> None:
+    def __init__(self, start: dt.datetime, rate: float = 1.0, *,
+                 auto_advance: bool = False) -> None:
         if rate < 0:
             raise ValueError("rate must be >= 0")
+        if auto_advance and rate != 0:
+            raise ValueError("auto_advance needs rate 0")
+        self.auto_advance = auto_advance
         self._base = _aware(start)
         self._t0 = time.monotonic()
         self.rate = rate
@@ -88,6 +95,8 @@ class SimClock:
     async def sleep_until(self, when: dt.datetime) -> None:
         """Wait for simulated time `when`, or a jump past it."""
         when = _aware(when)
+        if self.auto_advance and when > self.now():
+            self.jump_to(when)
         event = asyncio.Event()
         self._waiters.add(event)
         try:

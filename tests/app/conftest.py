@@ -293,9 +293,10 @@ async def make_app(tmp_path: Path, broker: Broker) -> AsyncIterator[Callable[...
     made: list[GardenApp] = []
 
     async def factory(start: dt.datetime, *, data_dir: Path | None = None,
-                      **kwargs: Any) -> GardenApp:
+                      auto_advance: bool = False, **kwargs: Any) -> GardenApp:
         config = make_config(data_dir or tmp_path / "data", broker.port, **kwargs)
-        app = await build_app(config, clock=SimClock(start, rate=0.0))
+        clock = SimClock(start, rate=0.0, auto_advance=auto_advance)
+        app = await build_app(config, clock=clock)
         made.append(app)
         await app.start()
         return app

@@ -229,3 +229,18 @@ async def test_a_scheduled_task_waits_for_a_commanded_one(make_app, probe: Probe
     assert [d for d in doses if d[1] == 50.0] == [(p, 50.0) for p in sorted(
         ("kale_1", "borage_1", "kale_2", "turnip_1"))]
     assert len([d for d in doses if d[1] == 200.0]) == 4
+
+
+async def test_days_run_through_on_an_auto_advancing_clock(make_app, probe: Probe) -> None:
+    app = await make_app(local(29, 23, 30), auto_advance=True)
+    await until(lambda: app.journal.task_status(1, "prune@30") == "done"
+                and app.journal.task_status(1, "estimate@31") == "done", timeout_s=60)
+    # the clock runs on: look at days 30 and 31 only
+    doses = [d for d in app.journal.rows("doses") if d["day"] in (30, 31)]
+    assert sorted({d["day"] for d in doses}) == [30, 31] and len(doses) == 8
+    assert [s["day"] for s in app.journal.rows("states")][:2] == [30, 31]
+    done = [p for p in app.journal.rows("prunes") if p["outcome"] == "done"]
+    assert done and {p["day"] for p in done} == {30}
+    summary = await probe.wait_for("/event", lambda m: m.json()["type"] == "day summary"
+                                   and m.json()["day"] == 30)
+    assert summary.json()["water_ml"] == 800.0 and summary.json()["prunes"] == len(done)

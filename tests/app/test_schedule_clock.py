@@ -94,3 +94,12 @@ async def test_fast_sim_clock_and_wall_clock() -> None:
     await wall.sleep_until(wall.now() - dt.timedelta(seconds=1))  # past: returns at once
     with pytest.raises(ValueError, match="naive"):
         await wall.sleep_until(dt.datetime(2026, 1, 1))
+
+
+async def test_auto_advance_jumps_to_each_wake_up() -> None:
+    start = dt.datetime(2026, 5, 1, 8, 0, tzinfo=dt.UTC)
+    clock = SimClock(start, rate=0.0, auto_advance=True)
+    await asyncio.wait_for(clock.sleep_until(start + dt.timedelta(days=3)), 1.0)
+    assert clock.now() == start + dt.timedelta(days=3)
+    with pytest.raises(ValueError, match="rate 0"):
+        SimClock(start, rate=2.0, auto_advance=True)
