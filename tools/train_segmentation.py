@@ -43,13 +43,19 @@ def main() -> int:
     ap.add_argument("--batch", type=int, default=12)
     ap.add_argument("--patch", type=int, default=160, help="patch size in px")
     ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--class-weight-power", type=float, default=0.5,
+                    help="class weights are frequency ** -power")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--run", type=Path, default=Path("runs/segmentation"))
     ap.add_argument("--checkpoint-every", type=int, default=200)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--init-from", type=Path,
+                    help="start from this checkpoint's weights with a fresh schedule (fine-tune)")
     ap.add_argument("--export", type=Path, help="ONNX path stem, e.g. models/segmentation")
     ap.add_argument("--int8", action="store_true", help="also write a static int8 model")
+    ap.add_argument("--export-only", action="store_true",
+                    help="export the --init-from checkpoint as it is, without training")
     args = ap.parse_args()
 
     torch.manual_seed(args.seed)
@@ -72,16 +78,29 @@ def main() -> int:
     del images
     counts = np.bincount(np.concatenate([s.labels.ravel() for s in samples]),
                          minlength=n_classes).astype(np.float64)
-    weights = 1 / np.sqrt(np.maximum(counts / counts.sum(), 1e-4))
+    weights = np.maximum(counts / counts.sum(), 1e-4) ** -args.class_weight_power
     weights = weights / weights.mean()
 
     net = UNet(n_classes, args.encoder)
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.iterations,
+    if args.export_only and not args.init_from:
+        ap.error("--export-only needs --init-from CHECKPOINT")
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr,
+                                                total_steps=max(args.iterations, 1),
                                                 pct_start=0.1)
     start = 0
     ckpt_path = args.run / "checkpoint.pt"
     rng = np.random.default_rng(args.seed)
+    init_note = None
+    if args.init_from:
+        init = torch.load(args.init_from, weights_only=False)
+        net.load_state_dict(init["model"])
+        init_note = (f"fine-tuned from a checkpoint of {init['iteration']} iterations"
+                     f" ({init.get('note') or 'this tool, same data'})")
+        if args.export_only:
+            init_note, loss_at_init = init.get("note"), init.get("loss")
+            args.iterations = start_at = int(init["iteration"])
+        print(f"initialised from {args.init_from}: {init_note}")
     if args.resume and ckpt_path.exists():
         ckpt = torch.load(ckpt_path, weights_only=False)
         net.load_state_dict(ckpt["model"])
@@ -98,11 +117,14 @@ def main() -> int:
     def save(iteration: int) -> None:
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict(), "iteration": iteration,
-                    "rng": rng.bit_generator.state, "encoder": args.encoder,
+                    "rng": rng.bit_generator.state, "encoder": args.encoder, "note": init_note,
+                    "loss": loss_avg,
                     "mean": mean.tolist(), "std": std.tolist()}, ckpt_path)
 
     net.train()
     t0, loss_avg = time.perf_counter(), None
+    if args.export_only:
+        start, loss_avg = start_at, loss_at_init
     for it in range(start, args.iterations):
         x, y = sampler.batch(args.batch)
         xt = (torch.from_numpy(x).permute(0, 3, 1, 2).float() / 255 - mean_t) / std_t
@@ -122,7 +144,8 @@ def main() -> int:
                   f" {rate:.2f} it/s eta {eta / 60:4.1f} min", end="", flush=True)
         if done % args.checkpoint_every == 0 or done == args.iterations:
             save(done)
-    print()
+    if not args.export_only:
+        print()
     if args.export:
         net.eval()
         onnx_path = args.export.with_suffix(".onnx")
@@ -154,8 +177,10 @@ def main() -> int:
                 "seed": args.seed, "iterations": args.iterations, "batch": args.batch,
                 "patch_px": args.patch, "lr": args.lr,
                 "augmentation": "shift, rotation, flip, colour jitter, noise, leaf overlays",
-                "loss": "class-weighted cross-entropy (1 / sqrt(frequency))",
-                "final_loss": round(float(loss_avg or 0.0), 5),
+                "loss": "class-weighted cross-entropy (frequency ** -"
+                        f"{args.class_weight_power:g})",
+                "final_loss": None if loss_avg is None else round(float(loss_avg), 5),
+                **({"init": init_note} if init_note else {}),
             },
             "metrics": {},
         }
