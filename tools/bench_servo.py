@@ -27,7 +27,7 @@ from drivers.sim import GardenAppearance, OnboardCamera, render_onboard, render_
 from edge.garden.placement import random_placement
 from edge.garden.sim import GardenSimulator
 from edge.garden.types import load_parameter_set, plant_catalog
-from edge.perception.servo import Localiser, OnboardCameraModel, servo_to
+from edge.perception.servo import Localiser, LocaliserConfig, OnboardCameraModel, servo_to
 
 
 async def trial(frame, localiser: Localiser, camera: OnboardCamera, target, bias, times):
@@ -58,6 +58,8 @@ def main() -> int:
     ap.add_argument("--heights-cm", default="55,70,85", help="on-board camera heights")
     ap.add_argument("--bias-cm", type=float, default=6.0)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--keep-fraction", type=float, default=LocaliserConfig.keep_fraction)
+    ap.add_argument("--fine-factor", type=float, default=LocaliserConfig.fine_factor)
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     days = [int(d) for d in args.days.split(",")]
@@ -77,7 +79,10 @@ def main() -> int:
         for h in heights:
             camera = OnboardCamera(height_cm=h)
             model = OnboardCameraModel(camera.focal_px, camera.resolution, camera.height_cm)
-            localiser = Localiser(frame.image_bgr, (frame.px_per_cm_x, frame.px_per_cm_y), model)
+            config = LocaliserConfig(keep_fraction=args.keep_fraction,
+                                     fine_factor=args.fine_factor)
+            localiser = Localiser(frame.image_bgr, (frame.px_per_cm_x, frame.px_per_cm_y), model,
+                                  config)
             for _ in range(per_trial):
                 pid = placement.plants[int(rng.integers(len(placement.plants)))].id
                 d = frame.disks[pid]

@@ -120,7 +120,9 @@ class LocaliserConfig:
     min_score: float = 0.5
     coarse_factor: float = 0.25
     fine_factor: float = 0.5
-    keep_fraction: float = 0.7  # central part of the rotated image (no black corners)
+    # the central half of the image: no black corners after rotation, and less parallax
+    # between canopy and soil, which scale differently with height
+    keep_fraction: float = 0.5
 
 
 class Localiser:
@@ -199,8 +201,12 @@ class Localiser:
 
 @dataclass(frozen=True)
 class ServoConfig:
+    """Step limit, the required accuracy, and the tighter aim that leaves a margin for the
+    localisation's own error (a stop at a measured 0.9 cm can truly be 1.2 cm off)."""
+
     max_step_cm: float = 4.0
     tolerance_cm: float = 1.0
+    aim_cm: float = 0.5
     max_iterations: int = 6
 
 
@@ -235,7 +241,8 @@ async def servo_to(
     locate: Callable[[np.ndarray, tuple[float, float]], Localisation],
     config: ServoConfig | None = None,
 ) -> ServoResult:
-    """Bring the camera over `target_cm`: localise, step at most `max_step_cm`, repeat.
+    """Bring the camera over `target_cm`: localise, step at most `max_step_cm`, repeat until
+    within `aim_cm` (or `tolerance_cm` at the last of `max_iterations`).
 
     `move` sends the gantry to a commanded bed position (cm), `capture` takes an on-board
     image, `locate` places it (run in a worker thread, off the event loop).
@@ -254,7 +261,8 @@ async def servo_to(
         ex, ey = target_cm[0] - loc.center_cm[0], target_cm[1] - loc.center_cm[1]
         err = math.hypot(ex, ey)
         steps.append(ServoStep(cmd, loc.center_cm, err, loc.score))
-        if err <= cfg.tolerance_cm:
+        if err <= min(cfg.aim_cm, cfg.tolerance_cm) or (
+                i == cfg.max_iterations and err <= cfg.tolerance_cm):
             return ServoResult(True, i, cmd, err, f"within {cfg.tolerance_cm:g} cm", steps)
         if i == cfg.max_iterations:
             break

@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Segment every day of a rendered cycle with the ONNX model; write the label maps.
+
+Grows a placement on the simulator, renders each day's overhead image with the twin
+camera at 11.6 px/cm, segments it as on the Pi (optionally with the location prior from
+the previous day's true disks) and writes DIR/day_NNN.png in the label colours, at the
+model's scale. `tools/eval_tracking.py --labels DIR` then tracks those maps against the
+true disks of the same run.
+
+    python tools/segment_cycle.py --out out/model_labels [--prior] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+
+from drivers.sim import GardenAppearance, render_overhead
+from edge.garden.sim import GardenSimulator
+from edge.garden.state import load_placement
+from edge.garden.types import load_parameter_set
+from edge.perception.cli import colour_mask
+from edge.perception.prior import LocationPrior
+from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    ap.add_argument("--placement", default="paper-20")
+    ap.add_argument("--params", default="calibrated")
+    ap.add_argument("--days", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--prior", action="store_true", help="use the location prior")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    params = load_parameter_set(args.params)
+    sim = GardenSimulator(load_placement(args.placement), params, args.seed)
+    appearance = GardenAppearance(args.seed)
+    model = SegmentationModel.load(args.model)
+    for _ in range(args.days):
+        previous = sim.state()
+        sim.step()
+        frame = render_overhead(sim.state(), appearance, px_per_cm=11.6)
+        prior = LocationPrior.from_state(previous, params) if args.prior else None
+        seg = model.segment(frame.image_bgr, 11.6, prior)
+        cv2.imwrite(str(args.out / f"day_{sim.day:03d}.png"), colour_mask(seg.labels))
+        print(f"\rday {sim.day}/{args.days}", end="", flush=True)
+    print(f"\nwrote {args.days} label maps to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
