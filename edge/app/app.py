@@ -449,6 +449,9 @@ class GardenApp:
             coro.close()
             raise RuntimeError("another action is running")
         action = asyncio.ensure_future(self._ending(coro))
+        # cancelled before its first step (an e-stop or a stop right away): close the inner
+        # coroutine, which then never ran
+        action.add_done_callback(lambda _done: coro.close())
         self._action = action
         return action
 
