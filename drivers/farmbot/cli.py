@@ -27,6 +27,17 @@ from drivers.farmbot.pty_server import PtyServer
 from edge.errors import UserError
 
 
+def check_port(port: str) -> None:
+    """Refuse a `--port` that is neither `emulator` nor an existing serial device."""
+    if port == "emulator":
+        return
+    try:
+        path = port_path(port)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if not os.path.exists(path):
+        raise UserError(f"--port {port}: {path} does not exist")
+
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -144,13 +155,7 @@ def run_hw_gantry(args: argparse.Namespace) -> int:
     except (ValueError, LimitError) as exc:
         raise UserError(str(exc)) from None
     parameters = {**P.PRESETS[args.preset], **dict(args.param)}
-    if args.port != "emulator":
-        try:
-            path = port_path(args.port)
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
-        if not os.path.exists(path):
-            raise UserError(f"--port {args.port}: {path} does not exist")
+    check_port(args.port)
     try:
         return asyncio.run(_hw_gantry(args, limits, parameters))
     except FarmbotError as exc:

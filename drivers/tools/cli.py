@@ -29,7 +29,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import os
 import signal
 import sys
 import tomllib
@@ -40,10 +39,11 @@ from typing import Any
 from pydantic import ValidationError
 
 from drivers.farmbot import params as P
+from drivers.farmbot.cli import check_port
 from drivers.farmbot.emulator import EmulatorOptions
 from drivers.farmbot.errors import FarmbotError, LimitError
 from drivers.farmbot.gantry import Gantry, GantryLimits
-from drivers.farmbot.link import FarmbotLink, LinkConfig, port_path
+from drivers.farmbot.link import FarmbotLink, LinkConfig
 from drivers.farmbot.pty_server import PtyServer
 from drivers.tools.config import ToolsConfig
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
@@ -175,13 +175,7 @@ def run_hw_part(args: argparse.Namespace) -> int:
     variant = getattr(args, "variant", None)
     if variant is not None and variant not in config.rotary.variants:
         raise UserError(f"--variant {variant}: unknown ({sorted(config.rotary.variants)})")
-    if args.port != "emulator":
-        try:
-            path = port_path(args.port)
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
-        if not os.path.exists(path):
-            raise UserError(f"--port {args.port}: {path} does not exist")
+    check_port(args.port)
     parameters = {**P.PRESETS[args.preset], **firmware_parameters(config)}
     try:
         record = _run_cancellable(_hw_part(args, config, limits, parameters))
