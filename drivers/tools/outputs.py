@@ -79,6 +79,7 @@ class _Part:
         self.name = name
         self.where = where  # e.g. "gpio 17", "firmware pin 8"
         self._closed = False
+        self.device: Any = None  # the gpiozero device of a Pi part, closed with the part
 
     @property
     def closed(self) -> bool:
@@ -98,7 +99,12 @@ class _Part:
         return False
 
     def close(self) -> None:
-        """Release the pin (idempotent)."""
+        """Go safe, release the pin and its gpiozero device (idempotent)."""
+        if self._closed:
+            return
+        self.force_safe_now()
+        if self.device is not None:
+            self.device.close()
         self._closed = True
 
     def __repr__(self) -> str:
@@ -159,11 +165,6 @@ class GpioSwitch(Switch):
         self.is_on = False
         return True
 
-    def close(self) -> None:
-        if not self._closed:
-            self.force_safe_now()
-            self.device.close()
-        super().close()
 
 
 class FirmwareSwitch(Switch):
@@ -220,10 +221,6 @@ class GpioAngleServo(AngleServo):
     async def _write(self, angle_deg: float) -> None:
         self.device.angle = angle_deg
 
-    def close(self) -> None:
-        if not self._closed:
-            self.device.close()
-        super().close()
 
 
 class FirmwareAngleServo(AngleServo):
@@ -284,11 +281,6 @@ class GpioSpeedServo(SpeedServo):
             self.speed = 0.0
         return True
 
-    def close(self) -> None:
-        if not self._closed:
-            self.force_safe_now()
-            self.device.close()
-        super().close()
 
 
 class FirmwareSpeedServo(SpeedServo):
@@ -349,10 +341,6 @@ class Mcp3008AnalogIn(AnalogInput):
     async def _read(self) -> int:
         return int(self.device.raw_value)
 
-    def close(self) -> None:
-        if not self._closed:
-            self.device.close()
-        super().close()
 
 
 # -- builders --------------------------------------------------------------------------------
