@@ -127,29 +127,27 @@ def predicted_radii_cm(prior: GardenState, params: ParameterSet, days: int) -> d
     return {pid: d.radius_cm for pid, d in state.disks.items()}
 
 
+def _disk_labels(frame: LabelFrame, disk: Disk) -> np.ndarray | None:
+    """The labels of the pixels inside the disk, or None for an empty disk."""
+    if disk.radius_cm <= 0:
+        return None
+    w = window(frame, disk.center_cm, disk.radius_cm)
+    labels = w.labels[w.dist_cm <= np.float32(disk.radius_cm)]
+    return labels if labels.size else None
+
+
 def own_fill(frame: LabelFrame, disk: Disk, label_id: int) -> float:
     """Fraction (0..1) of the disk's pixels that are of the label; 0 for an empty disk."""
-    if disk.radius_cm <= 0:
-        return 0.0
-    w = window(frame, disk.center_cm, disk.radius_cm)
-    inside = w.dist_cm <= np.float32(disk.radius_cm)
-    n = int(inside.sum())
-    if n == 0:
-        return 0.0
-    return float(np.count_nonzero(inside & (w.labels == label_id))) / n
+    labels = _disk_labels(frame, disk)
+    return 0.0 if labels is None else float(np.count_nonzero(labels == label_id)) / labels.size
 
 
 def other_cover(frame: LabelFrame, disk: Disk, label_id: int) -> float:
     """Fraction (0..1) of the disk's pixels labelled as another plant type (occlusion)."""
-    if disk.radius_cm <= 0:
+    labels = _disk_labels(frame, disk)
+    if labels is None:
         return 0.0
-    w = window(frame, disk.center_cm, disk.radius_cm)
-    inside = w.dist_cm <= np.float32(disk.radius_cm)
-    n = int(inside.sum())
-    if n == 0:
-        return 0.0
-    other = inside & (w.labels != 0) & (w.labels != label_id)
-    return float(np.count_nonzero(other)) / n
+    return float(np.count_nonzero((labels != 0) & (labels != label_id))) / labels.size
 
 
 class DiskTracker(ABC):
