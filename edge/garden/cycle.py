@@ -66,7 +66,7 @@ def run_cycle(
         sim.step()
         if schedule.is_prune_day(sim.day):
             for decision in policy.decide(sim.state(), sim, policy_rng):
-                before = float(sim.radius[sim._plant_index(decision.plant_id)])
+                before = sim.radius_cm(decision.plant_id)
                 after = sim.prune(decision.plant_id, rate=decision.rate)
                 result.prunes.append(PruneRecord(sim.day, decision, before, after))
             sim.refresh_canopy()

@@ -321,6 +321,10 @@ class GardenSimulator:
             self.radius[i] = min(self.radius[i], radius_cm)
         return float(self.radius[i])
 
+    def radius_cm(self, plant_id: str) -> float:
+        """A plant's radius today, cm."""
+        return float(self.radius[self._plant_index(plant_id)])
+
     def _plant_index(self, plant_id: str) -> int:
         try:
             return self._index[plant_id]
