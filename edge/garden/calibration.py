@@ -254,16 +254,21 @@ def fit(
                                                strict=True)], 0.0, 1.0)
     scen = list(scenarios)
 
+    # one pool for the whole fit: starting worker processes each generation costs seconds
+    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+
     def batch(xs: list[np.ndarray]) -> list[float]:
         jobs = [(base, space, [p.to_value(u) for p, u in zip(space, x, strict=True)], scen)
                 for x in xs]
-        if workers > 1:
-            with ProcessPoolExecutor(workers) as pool:
-                return list(pool.map(_objective, jobs))
-        return [_objective(j) for j in jobs]
+        return list(pool.map(_objective, jobs)) if pool else [_objective(j) for j in jobs]
 
-    best_x, best_f, evals, history = sep_cma_es(batch, x0, sigma0, generations,
-                                                np.random.default_rng(seed), popsize, progress)
+    try:
+        best_x, best_f, evals, history = sep_cma_es(batch, x0, sigma0, generations,
+                                                    np.random.default_rng(seed), popsize,
+                                                    progress)
+    finally:
+        if pool:
+            pool.shutdown()
     return FitResult([p.to_value(u) for p, u in zip(space, best_x, strict=True)], best_f,
                      evals, history)
 
