@@ -51,6 +51,8 @@ def main() -> int:
     ap.add_argument("--scenarios", type=int, default=3, help="seeds x placements per evaluation")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--totals-weight", type=float, default=0.5,
+                    help="weight of the diversity and coverage errors against the per-type sum")
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
     ap.add_argument("--validation-scenarios", type=int, default=6)
@@ -68,7 +70,7 @@ def main() -> int:
 
         result = fit(base, start, scenarios, args.generations, seed=args.seed,
                      workers=args.workers, popsize=args.popsize, sigma0=args.sigma,
-                     progress=progress)
+                     progress=progress, totals_weight=args.totals_weight)
         space = free_parameters(base)
         fitted = apply(base, space, result.values)
         achieved = evaluate(fitted, scenarios)
@@ -90,6 +92,7 @@ def main() -> int:
             "scenarios": [{"placement": p.name, "seed": s} for p, s in scenarios],
             "seed": args.seed,
             "loss": round(result.loss, 6),
+            "totals_weight": args.totals_weight,
             "loss_history": [round(v, 6) for v in result.history],
             "target_1L": {**TABLE_II_1L, **TABLE_II_1L_TOTALS},
             "achieved": {**{k: round(v, 4) for k, v in achieved.normalised.items()},

@@ -155,18 +155,18 @@ def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
     return summarise(results, [pl for pl, _ in scenarios])
 
 
-def loss_1l(summary: CycleSummary) -> float:
-    """Squared error against Table II 1L: per-type v_i, plus the totals (weighted)."""
+def loss_1l(summary: CycleSummary, totals_weight: float = 0.5) -> float:
+    """Squared error against Table II 1L: per-type v_i, plus the totals times `totals_weight`."""
     per_type = sum((summary.normalised[n] - v) ** 2 for n, v in TABLE_II_1L.items())
     totals = ((summary.coverage - TABLE_II_1L_TOTALS["coverage"]) ** 2
               + (summary.diversity - TABLE_II_1L_TOTALS["diversity"]) ** 2)
-    return per_type + 0.5 * totals
+    return per_type + totals_weight * totals
 
 
 def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
-                           list[tuple[Placement, int]]]) -> float:
-    base, space, values, scenarios = args
-    return loss_1l(evaluate(apply(base, space, values), scenarios))
+                           list[tuple[Placement, int]], float]) -> float:
+    base, space, values, scenarios, totals_weight = args
+    return loss_1l(evaluate(apply(base, space, values), scenarios), totals_weight)
 
 
 @dataclass
@@ -247,6 +247,7 @@ def fit(
     popsize: int | None = None,
     sigma0: float = 0.15,
     progress: Callable[[int, float, float], None] | None = None,
+    totals_weight: float = 0.5,
 ) -> FitResult:
     """Minimise the 1L loss from `start`'s values; `base` supplies everything not fitted."""
     space = free_parameters(base)
@@ -258,8 +259,8 @@ def fit(
     pool = ProcessPoolExecutor(workers) if workers > 1 else None
 
     def batch(xs: list[np.ndarray]) -> list[float]:
-        jobs = [(base, space, [p.to_value(u) for p, u in zip(space, x, strict=True)], scen)
-                for x in xs]
+        jobs = [(base, space, [p.to_value(u) for p, u in zip(space, x, strict=True)], scen,
+                 totals_weight) for x in xs]
         return list(pool.map(_objective, jobs)) if pool else [_objective(j) for j in jobs]
 
     try:
