@@ -76,9 +76,11 @@ def main() -> int:
     ap.add_argument("--days", default="20,30,40,50,60")
     ap.add_argument("--seed", type=int, default=987654, help="held-out cycle and placement seed")
     ap.add_argument("--update-card", action="store_true", help="write the figures to the card")
+    ap.add_argument("--flip-tta", action="store_true",
+                    help="average each tile with its mirror image (as perception.flip_tta)")
     args = ap.parse_args()
     days = [int(d) for d in args.days.split(",")]
-    model = SegmentationModel.load(args.model)
+    model = SegmentationModel.load(args.model, flip_tta=args.flip_tta)
     res = evaluate(model, days, args.seed)
     classes = model.card.classes
     print(f"model {args.model.name}, held-out cycle seed {args.seed}, mean IoU over labels present")

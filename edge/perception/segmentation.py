@@ -46,16 +46,19 @@ class Segmentation:
 class SegmentationModel:
     """An ONNX segmentation model with its card; load with `SegmentationModel.load`."""
 
-    def __init__(self, session, card: SegmentationCard, path: Path) -> None:
+    def __init__(self, session, card: SegmentationCard, path: Path, *,
+                 flip_tta: bool = False) -> None:
         self.session = session
         self.card = card
         self.path = path
+        self.flip_tta = flip_tta
         self._window = self._taper(card.tile_px, card.tile_overlap_px)
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_MODEL, card_path: str | Path | None = None,
-             *, threads: int | None = None) -> SegmentationModel:
-        """Load and check a model; warm its session with one tile."""
+             *, threads: int | None = None, flip_tta: bool = False) -> SegmentationModel:
+        """Load and check a model; warm its session with one tile. `flip_tta`: average each
+        tile's likelihoods with those of its mirror image (twice the inference time)."""
         path = Path(path)
         card = load_card(Path(card_path) if card_path else path.with_suffix(".json"),
                          SegmentationCard)
@@ -68,7 +71,7 @@ class SegmentationModel:
                              f" too large for {card.tile_px} px tiles")
         session = open_session(path, threads)
         check_io(session, path, card.onnx.input, card.onnx.output, 3)
-        model = cls(session, card, path)
+        model = cls(session, card, path, flip_tta=flip_tta)
         out = model._run(np.zeros((1, 3, card.tile_px, card.tile_px), np.float32))
         if out.shape != (1, len(expected), card.tile_px, card.tile_px):
             raise ModelError(f"model {path} gives output shape {out.shape},"
@@ -79,8 +82,15 @@ class SegmentationModel:
     def n_classes(self) -> int:
         return len(self.card.classes)
 
-    def _run(self, batch: np.ndarray) -> np.ndarray:
+    def _infer(self, batch: np.ndarray) -> np.ndarray:
         return self.session.run([self.card.onnx.output], {self.card.onnx.input: batch})[0]
+
+    def _run(self, batch: np.ndarray) -> np.ndarray:
+        out = self._infer(batch)
+        if self.flip_tta:
+            mirrored = self._infer(np.ascontiguousarray(batch[..., ::-1]))
+            out = 0.5 * (out + mirrored[..., ::-1])
+        return out
 
     @staticmethod
     def _taper(tile: int, overlap: int) -> np.ndarray:
