@@ -48,6 +48,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--run", type=Path, default=Path("runs/segmentation"))
+    ap.add_argument("--extra-data", type=Path, nargs="*", default=[],
+                    help="train_data.npz files of other runs to train on as well")
     ap.add_argument("--checkpoint-every", type=int, default=200)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init-from", type=Path,
@@ -70,6 +72,10 @@ def main() -> int:
         print(f"rendering {args.cycles} cycles x {len(days)} days at {args.px_per_cm} px/cm")
         samples = build_dataset(args.cycles, days, args.px_per_cm, seed=args.seed)
         save_samples(samples, data_path)
+    for extra in args.extra_data:
+        more = load_samples(extra)
+        samples = [*samples, *more]
+        print(f"added {len(more)} training images from {extra}")
     names = plant_catalog().names
     n_classes = len(names) + 1
     images = np.stack([s.image_rgb for s in samples]).astype(np.float32) / 255
@@ -95,6 +101,9 @@ def main() -> int:
     if args.init_from:
         init = torch.load(args.init_from, weights_only=False)
         net.load_state_dict(init["model"])
+        if "mean" in init and "std" in init:  # keep the normalisation the weights learnt
+            mean = np.asarray(init["mean"], np.float32)
+            std = np.asarray(init["std"], np.float32)
         init_note = (f"fine-tuned from a checkpoint of {init['iteration']} iterations"
                      f" ({init.get('note') or 'this tool, same data'})")
         if args.export_only:
@@ -171,7 +180,8 @@ def main() -> int:
             "tile_overlap_px": 32,
             "training": {
                 "tool": "tools/train_segmentation.py",
-                "data": f"{len(samples)} twin-camera images of {args.cycles} random protocol"
+                "data": f"{len(samples)} twin-camera images of"
+                        f" {len({smp.cycle for smp in samples})} random protocol"
                         f" gardens (two of each type, half of them pruned), days {args.days},"
                         " rendered at 11.6 px/cm by drivers/sim and reduced to model scale",
                 "seed": args.seed, "iterations": args.iterations, "batch": args.batch,
