@@ -63,6 +63,7 @@ from drivers.tools.rack import UNKNOWN, ToolRack
 from drivers.tools.records import IrrigationRecord, Outcome, PlantDose, PruneRecord, StepLog
 
 log = logging.getLogger(__name__)
+APPROACH_CLEARANCE_CM = 2.0
 TOOLS = ("rotary", "shears")
 Point = tuple[float, float]
 
@@ -395,7 +396,7 @@ class ToolKit:
             async with steps.step("travel to cut", x_mm=tool_xy[0], y_mm=tool_xy[1]):
                 await self.motion.travel_xy(*tool_xy)
             if tool == "rotary":
-                await self._cut_rotary(steps, height.z_mm)
+                await self._cut_rotary(steps, height.z_mm, z_measure)
                 if self.config.rotary.return_after_cut:
                     async with steps.step("return tool", tool=variant):
                         await self.rack.unmount()
@@ -418,11 +419,18 @@ class ToolKit:
         return self._prune_record(tool, variant, half, center, point, point_mm, steps, outcome,
                                   found, error)
 
-    async def _cut_rotary(self, steps: StepLog, z_cut_mm: float) -> None:
+    async def _cut_rotary(self, steps: StepLog, z_cut_mm: float, z_measure_mm: float) -> None:
         config = self.config.rotary
+        # at full speed down to APPROACH_CLEARANCE_CM above the canopy top, then into it at
+        # the cut speed: a slow z move all the way down would outlast the firmware's timeout
+        z_approach = min(z_measure_mm, z_cut_mm + 10.0 * (self.config.cut_overshoot_cm
+                                                            + APPROACH_CLEARANCE_CM))
         async with steps.step("motor on", spin_up_s=config.spin_up_s):
             await self.rotary.spin(True)
             await self.pause(config.spin_up_s)
+        if z_approach < z_measure_mm:
+            async with steps.step("approach", z_mm=z_approach):
+                await self.motion.move_z(z_approach)
         async with steps.step("lower", z_mm=z_cut_mm):
             await self.motion.move_z(z_cut_mm, config.cut_speed_pct)
         async with steps.step("raise", z_mm=self.motion.z_safe_mm):

@@ -50,7 +50,8 @@ async def test_rotary_prune_chooses_the_variant_mounts_it_and_cuts(rig: Rig) -> 
         "G00 X80 Y250 Z0",  # up
         "G00 X670 Y650 Z0",  # the sensor (50 mm behind in y) over the point
         "G00 X670 Y600 Z0",  # the tool over the point
-        f"G00 X670 Y600 Z{record.z_cut_mm:g}",  # into the canopy, motor on
+        f"G00 X670 Y600 Z{record.z_cut_mm + 70:g}",  # fast to 2 cm above the canopy, motor on
+        f"G00 X670 Y600 Z{record.z_cut_mm:g}",  # into the canopy at the cut speed
         "G00 X670 Y600 Z0",
     ]
     motor = [line for line in _pins(sent, "F41") if " P48 " in line]
@@ -63,7 +64,7 @@ async def test_rotary_prune_chooses_the_variant_mounts_it_and_cuts(rig: Rig) -> 
     assert tools.rack.mounted == "rotary_y"
     names = [step.name for step in record.steps]
     assert names == ["mount", "travel to measure", "measure depth", "travel to cut",
-                     "motor on", "lower", "raise", "motor off", "make safe"]
+                     "motor on", "approach", "lower", "raise", "motor off", "make safe"]
     assert all(step.ok and step.duration_s >= 0 for step in record.steps)
     assert rig.pin_values(MOTOR)[-1] == (0, "command")
 
@@ -148,13 +149,13 @@ async def test_a_stall_mid_cut_turns_the_motor_off_and_stows_the_shears(rig: Rig
     tools = await rig.toolkit()
     await tools.prune((40.0, 60.0), (52.0, 60.0), "rotary")  # mounted, at the safe height
     rig.writes.clear()
-    rig.emulator.faults.stall_axis("z", at_mm=-50.0)
+    rig.emulator.faults.stall_axis("z", at_mm=-130.0)  # below the fast approach
     mark = rig.mark()
     with pytest.raises(SequenceFailed, match="at step 'lower'") as info:
         await tools.prune((40.0, 60.0), (52.0, 62.0), "rotary")
     record = info.value.record
     assert record.outcome == "failed" and "stall" in record.error.lower()
-    assert [s.name for s in record.steps][-3:] == ["motor on", "lower", "make safe"]
+    assert [s.name for s in record.steps][-3:] == ["approach", "lower", "make safe"]
     assert not record.steps[-2].ok
     sent = rig.sent_since(mark)
     assert sent.index("F41 P48 V0 M0") > sent.index("F41 P48 V1 M0")
