@@ -318,6 +318,7 @@ class FirmwareEmulator:
         self._main: asyncio.Task[None] | None = None
         self._last_activity = 0.0
         self._guard_timers: dict[int, asyncio.TimerHandle] = {}
+        self._motion_hooks: list[Callable[[tuple[float, float, float]], None]] = []
         self._handlers: dict[str, Callable[[ParsedCommand], Awaitable[int]]] = {
             "G00": self._g00, "G28": self._g28, "F09": self._f09,
             "F11": self._home_x, "F12": self._home_y, "F13": self._home_z,
@@ -329,6 +330,19 @@ class FirmwareEmulator:
         }
 
     # -- public: transport and life cycle ----------------------------------------------------
+
+    def on_motion_end(self, hook: Callable[[tuple[float, float, float]], None]
+                      ) -> Callable[[], None]:
+        """Call `hook(physical position mm)` whenever the motors stop (a move done, stopped,
+        aborted or e-stopped); returns the function that removes it (the digital twin
+        follows the tools with it)."""
+        self._motion_hooks.append(hook)
+
+        def remove() -> None:
+            if hook in self._motion_hooks:
+                self._motion_hooks.remove(hook)
+
+        return remove
 
     def connect_output(self, write: Callable[[bytes], None] | None) -> None:
         """Send the firmware's output to `write(bytes)` (None: output goes nowhere)."""
@@ -868,6 +882,12 @@ class FirmwareEmulator:
             if detected == run.index and code != ERROR_NONE:  # a stall: trust the encoder
                 self._steps[run.index] = round(self._physical_mm[run.index] * run.steps_per_mm)
         self._motion = None
+        where = (self._physical_mm[0], self._physical_mm[1], self._physical_mm[2])
+        for hook in tuple(self._motion_hooks):
+            try:
+                hook(where)
+            except Exception:
+                log.exception("motion hook failed")
         if code == ERROR_EMERGENCY_STOP:
             self._say("emergency stop")
             self._say("error")

@@ -548,6 +548,19 @@ class GardenAppearance:
             leaf.leaf_id for leaf in self.drawn_leaves(state, plant_id)
             if math.dist(leaf.center_cm, point_cm) <= radius_cm
         )
+        return self.remove(state, plant_id, point_cm, radius_cm, hit)
+
+    def remove(
+        self,
+        state: GardenState,
+        plant_id: str,
+        point_cm: tuple[float, float],
+        radius_cm: float,
+        leaf_ids: Sequence[int],
+    ) -> tuple[int, ...]:
+        """Remove the given leaves of a plant (a cut at `point_cm` reaching `radius_cm`, cm,
+        that took only these); recorded as a cut; returns the ids."""
+        hit = tuple(int(i) for i in leaf_ids)
         self._removed.setdefault(plant_id, set()).update(hit)
         self._cuts.append(CutRecord(plant_id, (float(point_cm[0]), float(point_cm[1])),
                                     float(radius_cm), state.day, hit))

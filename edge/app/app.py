@@ -37,6 +37,7 @@ from typing import Any, TypeVar
 
 from drivers.camera import CameraError, CameraSource, Capture
 from drivers.farmbot.errors import FarmbotError
+from drivers.sim.world import GardenWorld
 from drivers.tools.errors import SequenceFailed, ToolError
 from drivers.tools.toolkit import short_path
 from edge.app.clock import Clock
@@ -55,7 +56,6 @@ from edge.app.machine import AppState, Machine
 from edge.app.mqtt import MqttBridge
 from edge.app.planner import PlannedPrune, Sensing, plan_one, plan_session
 from edge.app.schedule import GardenSchedule, Occurrence
-from edge.app.twin import TwinGarden
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 from edge.perception.prunepoints import PrunePointModel
@@ -128,7 +128,7 @@ class GardenApp:
 
     def __init__(self, config: AppConfig, *, clock: Clock, machinery: Machinery,
                  camera: CameraSource, estimator: StateEstimator, journal: Journal,
-                 placement: Placement, params: ParameterSet, twin: TwinGarden | None = None,
+                 placement: Placement, params: ParameterSet, twin: GardenWorld | None = None,
                  prune_model: PrunePointModel | None = None,
                  onboard: CameraSource | None = None,
                  onboard_model: OnboardCameraModel | None = None, mqtt: bool = True,
@@ -722,8 +722,6 @@ class GardenApp:
                 return False
             await self._j(self.journal.finish, key, "done", doc)
             await self._j(self.journal.save_prune, key, self.cycle, day, cut.plant, "done", doc)
-            if self.twin is not None:
-                self.twin.cut(cut.plant, cut.rate)
             self._event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
                         point_cm=list(point_cm), rate=cut.rate,
                         servo_error_cm=servo.get("error_cm"),

@@ -21,6 +21,8 @@ from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig
 from drivers.farmbot.pty_server import PtyServer
+from drivers.sim.hookup import WorldHookup
+from drivers.sim.world import GardenWorld
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
@@ -86,11 +88,13 @@ class Hardware:
     """The FarmBot and the tools of `config` (call `await start()` first)."""
 
     def __init__(self, config: AppConfig, *, link_overrides: Mapping[str, Any] | None = None,
-                 pin_factory: Any = None) -> None:
+                 pin_factory: Any = None, world: GardenWorld | None = None) -> None:
         self.config = config
         self.tools_config = tools_config(config)
         self.link_overrides = dict(link_overrides or {})
         self.pin_factory = pin_factory
+        self.world = world
+        self.hookup: WorldHookup | None = None
         self.emulator: FirmwareEmulator | None = None
         self.server: PtyServer | None = None
         self.rack_twin: RackTwin | None = None
@@ -129,7 +133,12 @@ class Hardware:
             x_max_mm=hw.x_max_mm, y_max_mm=hw.y_max_mm, z_soil_mm=hw.z_soil_mm,
             z_safe_mm=hw.z_safe_mm))
         self.tools = ToolKit(self.gantry, self.tools_config, pin_factory=self.pin_factory)
-        if self.emulator is not None and self.tools_config.depth.input.kind == "firmware":
+        if self.emulator is not None and self.world is not None:
+            self.hookup = WorldHookup(self.world, self.emulator, self.tools_config,
+                                      half=self.config.garden.half, z_soil_mm=hw.z_soil_mm,
+                                      rack=self.rack_twin)
+            self._unwire.append(self.hookup.close)
+        elif self.emulator is not None and self.tools_config.depth.input.kind == "firmware":
             calibration = DepthCalibration.fit(list(self.tools_config.depth.calibration))
             self._unwire.append(attach_depth_sensor(
                 self.emulator, self.tools_config.depth.input.pin, calibration,

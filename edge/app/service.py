@@ -22,13 +22,14 @@ from typing import Any
 
 from drivers.camera import CameraError, TwinSource, open_camera
 from drivers.sim import OnboardCamera
+from drivers.sim.world import GardenWorld
 from edge.app.app import GardenApp
 from edge.app.clock import Clock, WallClock
 from edge.app.config import AppConfig
 from edge.app.estimator import EstimationError, TrackingEstimator
 from edge.app.hardware import Hardware
 from edge.app.journal import Journal
-from edge.app.twin import TwinGarden
+from edge.app.schedule import GardenSchedule
 from edge.errors import UserError
 from edge.garden.state import PLACEMENTS, Placement, load_placement
 from edge.garden.types import ParameterSet, load_parameter_set
@@ -86,8 +87,14 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
     try:
         twin = None
         if config.camera.source == "twin":
-            twin = TwinGarden(placement, params, seed=config.garden.cycle,
-                              px_per_cm=config.camera.twin_px_per_cm)
+            # with the firmware emulator the tools water and cut the world through the wire
+            twin = GardenWorld(placement, params, seed=config.garden.cycle,
+                               px_per_cm=config.camera.twin_px_per_cm,
+                               watering="tools" if config.hardware.farmbot == "emulator"
+                               else "protocol")
+            # the garden grew by the protocol until the day before the service took it over
+            started = GardenSchedule(config.garden, config.schedule).day_of(clock.now())
+            twin.grow_to(max(0, started - 1))
         auth = None
         if config.camera.username is not None:
             auth = (config.camera.username, config.camera.password or "")
@@ -109,7 +116,8 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
                     model_path(config.perception.prune_point_model))
         except (EstimationError, ModelError, OSError) as exc:
             raise UserError(f"perception: {exc}") from None
-        hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory)
+        hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory,
+                            world=twin)
         onboard, onboard_model = None, None
         perception = config.perception
         if perception.servo:

@@ -94,7 +94,7 @@ async def test_refused_while_estopped_then_unlock(make_app, probe: Probe) -> Non
 
 
 async def test_estop_during_a_prune(make_app, probe: Probe) -> None:
-    app = await make_app(local(31, 12, 5), cut_speed_pct=5.0)
+    app = await make_app(local(31, 12, 5), cut_speed_pct=10.0)
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
     emulator = app.machinery.emulator
     assert probe.client is not None
@@ -118,20 +118,25 @@ async def test_estop_during_a_prune(make_app, probe: Probe) -> None:
 
 
 async def test_pause_and_resume_during_a_prune(make_app, probe: Probe) -> None:
-    app = await make_app(local(31, 12, 5), cut_speed_pct=5.0)
+    app = await make_app(local(31, 12, 5), cut_speed_pct=10.0)
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
     emulator = app.machinery.emulator
     writes: list[PinWrite] = []
     assert probe.client is not None
 
-    def on_motor(write: PinWrite) -> None:
-        writes.append(write)
-        if write.value == 1 and sum(w.value == 1 for w in writes) == 1:
-            # the blade spins and the tool goes down into the canopy (slowly): pause then
-            asyncio.get_running_loop().call_later(
-                0.2, probe.client.publish, f"polyprune/{GARDEN}/cmd/pause", b"", 1)
+    paused: list[bool] = []
 
-    emulator.pins.on_write(MOTOR_PIN, on_motor)
+    def stopped(_position: tuple[float, float, float]) -> None:
+        if writes and writes[-1].value == 1 and not paused:
+            # the blade spins and the fast approach is over: the tool goes down into the
+            # canopy at the cut speed (about 0.3 s here) once the firmware has reported
+            # the approach done: pause in the middle of it
+            paused.append(True)
+            asyncio.get_running_loop().call_later(
+                0.1, probe.client.publish, f"polyprune/{GARDEN}/cmd/pause", b"", 1)
+
+    emulator.pins.on_write(MOTOR_PIN, writes.append)
+    emulator.on_motion_end(stopped)
     probe.command("prune", '{"plant": "kale_1", "rate": 0.2}')
     await probe.wait_for("cmd/pause/result", result("pause", "done"), timeout_s=30)
     await until(lambda: any(r.status == "cancelled" for r in app.journal.actions(day=31)))

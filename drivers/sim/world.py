@@ -1,0 +1,281 @@
+"""The digital twin's world for one bed half: plants that grow by the simulator, take the
+water the nozzle gives them, and lose the leaves a tool reaches.
+
+`GardenWorld` is what the twin cameras look at and what the emulated tools act on
+(`drivers.sim.hookup` wires it to the firmware emulator's pins and motion):
+
+- Growth: each `advance_to(day)` steps the growth simulator one day at a time. A step uses
+  the water the nozzle delivered since the previous step (`water(point, mL)`, spread
+  around where the nozzle was), or the protocol's dose at every seed when the world is
+  watered by `"protocol"` (no tools behind it, or growing a garden up to a start day).
+- Cuts: `cut(tool, point_cm, tip_height_cm)` removes, from every visible plant taller than
+  the tool's tip there, the leaves whose blade centre lies within the tool's reach of the
+  point, each with the tool's probability (a miss: the leaf is pushed aside). A cut that
+  lands beside the plant it was meant for misses it, or hurts the neighbour there. Each
+  plant that lost leaves is cut back in the simulator to the disk of the canopy it keeps:
+  r' = r * sqrt(1 - removed blade area / drawn blade area).
+- The tools' difference (seed paper section VIII, Table I): the rotary pruner's spinning
+  blades reach 4 cm around the tip and take a reached leaf 80 % of the time (it completes
+  more cuts, and takes neighbouring leaves too); the shears' jaws reach 2 cm and take a
+  reached leaf 70 % of the time (cleaner, more often pushing the leaf away). Pass other
+  `CutModel`s to change it.
+
+All methods take a lock: the app calls them from its worker thread (growth, rendering)
+and the emulator's loop (cuts, water).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from drivers.sim.appearance import GardenAppearance
+from drivers.sim.camera import OnboardCamera, render_onboard
+from drivers.sim.render import OverheadFrame, render_overhead
+from edge.garden.metrics import GardenMetrics
+from edge.garden.sim import GardenSimulator, Irrigation
+from edge.garden.state import GardenState, Placement
+from edge.garden.types import ParameterSet
+
+Watering = Literal["tools", "protocol"]
+
+
+@dataclass(frozen=True)
+class CutModel:
+    """How one tool's cut takes leaves: the reach around the tip (cm) and the chance that
+    a reached leaf is taken."""
+
+    reach_cm: float
+    take_probability: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.reach_cm) and 0 < self.reach_cm <= 50):
+            raise ValueError(f"cut reach must be 0-50 cm, got {self.reach_cm}")
+        if not 0 <= self.take_probability <= 1:
+            raise ValueError(f"take probability must be 0-1, got {self.take_probability}")
+
+
+DEFAULT_CUT_MODELS: Mapping[str, CutModel] = {
+    "rotary": CutModel(reach_cm=4.0, take_probability=0.8),
+    "shears": CutModel(reach_cm=2.0, take_probability=0.7),
+}
+
+
+@dataclass(frozen=True)
+class PlantCut:
+    """What one cut did to one plant: leaves reached and taken, radius before and after."""
+
+    plant_id: str
+    reached: tuple[int, ...]
+    taken: tuple[int, ...]
+    radius_before_cm: float
+    radius_after_cm: float
+
+
+@dataclass(frozen=True)
+class WorldCut:
+    """One cut in the world: where, how low, and what it did to each plant it reached."""
+
+    day: int
+    tool: str
+    point_cm: tuple[float, float]
+    tip_height_cm: float
+    canopy_height_cm: float
+    plants: tuple[PlantCut, ...] = field(default=())
+
+    def taken_from(self, plant_id: str) -> int:
+        """How many leaves the cut took from `plant_id`."""
+        return sum(len(p.taken) for p in self.plants if p.plant_id == plant_id)
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready data."""
+        return {"day": self.day, "tool": self.tool, "point_cm": list(self.point_cm),
+                "tip_height_cm": round(self.tip_height_cm, 2),
+                "canopy_height_cm": round(self.canopy_height_cm, 2),
+                "plants": [{"plant": p.plant_id, "reached": len(p.reached),
+                            "taken": len(p.taken),
+                            "radius_before_cm": round(p.radius_before_cm, 2),
+                            "radius_after_cm": round(p.radius_after_cm, 2)}
+                           for p in self.plants]}
+
+
+@dataclass(frozen=True)
+class WorldDose:
+    """Water the nozzle gave: where (bed cm), how much (mL), before which simulated day."""
+
+    day: int
+    point_cm: tuple[float, float]
+    dose_ml: float
+
+
+def _blade_area_cm2(polygons: tuple[np.ndarray, ...]) -> float:
+    return float(sum(abs(cv2.contourArea(np.asarray(p, np.float32))) for p in polygons))
+
+
+class GardenWorld:
+    """The simulated garden of one bed half (see the module docstring).
+
+    `seed` fixes germination, looks and the cuts' chances; `px_per_cm` is the overhead
+    camera's scale; `watering` says where the water comes from.
+    """
+
+    def __init__(self, placement: Placement, params: ParameterSet, *, seed: int = 0,
+                 px_per_cm: float = 4.0, watering: Watering = "tools",
+                 cut_models: Mapping[str, CutModel] | None = None) -> None:
+        if watering not in ("tools", "protocol"):
+            raise ValueError(f"watering must be 'tools' or 'protocol', got {watering!r}")
+        self.placement = placement
+        self.params = params
+        self.sim = GardenSimulator(placement, params, seed)
+        self.appearance = GardenAppearance(seed=seed)
+        self.px_per_cm = px_per_cm
+        self.watering: Watering = watering
+        self.cut_models = dict(cut_models or DEFAULT_CUT_MODELS)
+        self.cuts: list[WorldCut] = []
+        self.doses: list[WorldDose] = []
+        self._pending: list[Irrigation] = []
+        self._rng = np.random.default_rng([seed, 7919])
+        self._version = 0
+        self._frame: tuple[tuple[int, int], OverheadFrame] | None = None
+        self._lock = threading.RLock()
+
+    # -- growth and water ------------------------------------------------------------------
+
+    @property
+    def day(self) -> int:
+        """The simulated day the garden has grown to."""
+        return self.sim.day
+
+    def grow_to(self, day: int) -> GardenState:
+        """Grow to `day` with the protocol's watering (a dose at every seed each day), as a
+        garden does before the service takes it over; the true state."""
+        with self._lock:
+            while self.sim.day < day:
+                self.sim.step()
+            self._version += 1
+            return self.sim.state()
+
+    def advance_to(self, day: int) -> GardenState:
+        """Grow up to cycle day `day` (never backwards); the true state. Each day's step
+        uses the water given since the previous step (see `watering`)."""
+        with self._lock:
+            while self.sim.day < day:
+                if self.watering == "protocol":
+                    self.sim.step()
+                else:
+                    doses, self._pending = self._pending, []
+                    self.sim.step(doses)
+                self._version += 1
+            return self.sim.state()
+
+    def water(self, point_cm: tuple[float, float], dose_ml: float) -> WorldDose:
+        """The nozzle gave `dose_ml` mL at `point_cm` (bed cm): it soaks in at the next step.
+        Water outside the bed is lost (recorded, not given)."""
+        if not (math.isfinite(dose_ml) and dose_ml >= 0):
+            raise ValueError(f"a dose must be a finite number of mL >= 0, got {dose_ml}")
+        x, y = float(point_cm[0]), float(point_cm[1])
+        with self._lock:
+            dose = WorldDose(self.sim.day + 1, (x, y), float(dose_ml))
+            self.doses.append(dose)
+            bed = self.placement.bed
+            if 0 <= x <= bed.width_cm and 0 <= y <= bed.height_cm and dose_ml > 0:
+                self._pending.append(Irrigation(x, y, float(dose_ml)))
+            return dose
+
+    def water_given_ml(self, day: int) -> float:
+        """The water the nozzle gave for simulated day `day`, mL."""
+        with self._lock:
+            return sum(d.dose_ml for d in self.doses if d.day == day)
+
+    # -- cuts --------------------------------------------------------------------------------
+
+    def canopy_height_cm(self, point_cm: tuple[float, float]) -> float:
+        """Height of the tallest visible plant over `point_cm` (0: soil), cm."""
+        with self._lock:
+            state = self.sim.state()
+            tallest = 0.0
+            for p in state.plants:
+                disk = state.disks[p.id]
+                if state.stages[p.id].visible and disk.radius_cm > 0 and \
+                        math.dist(disk.center_cm, point_cm) <= disk.radius_cm:
+                    tallest = max(tallest, state.height_cm(p.id))
+            return tallest
+
+    def cut(self, tool: str, point_cm: tuple[float, float], tip_height_cm: float) -> WorldCut:
+        """A tool's tip went down to `tip_height_cm` above the soil at `point_cm` (bed cm)
+        and cut there; what it took from each plant."""
+        model = self.cut_models.get(tool)
+        if model is None:
+            raise ValueError(f"no cut model for tool {tool!r}: known {sorted(self.cut_models)}")
+        point = (float(point_cm[0]), float(point_cm[1]))
+        with self._lock:
+            state = self.sim.state()
+            canopy = self.canopy_height_cm(point)
+            touched: list[PlantCut] = []
+            for p in state.plants:
+                disk = state.disks[p.id]
+                if not state.stages[p.id].visible or disk.radius_cm <= 0 or \
+                        state.height_cm(p.id) <= tip_height_cm or \
+                        math.dist(disk.center_cm, point) > disk.radius_cm + model.reach_cm:
+                    continue
+                leaves = self.appearance.drawn_leaves(state, p.id)
+                reached = [leaf for leaf in leaves
+                           if math.dist(leaf.center_cm, point) <= model.reach_cm]
+                if not reached:
+                    continue
+                taken = [leaf for leaf in reached if self._rng.random() < model.take_probability]
+                before = disk.radius_cm
+                after = before
+                if taken:
+                    total = sum(_blade_area_cm2(leaf.blades) for leaf in leaves)
+                    lost = sum(_blade_area_cm2(leaf.blades) for leaf in taken)
+                    kept = max(0.0, 1.0 - lost / total) if total > 0 else 1.0
+                    self.appearance.remove(state, p.id, point, model.reach_cm,
+                                           [leaf.leaf_id for leaf in taken])
+                    after = self.sim.prune(p.id, radius_cm=before * math.sqrt(kept))
+                touched.append(PlantCut(p.id, tuple(leaf.leaf_id for leaf in reached),
+                                        tuple(leaf.leaf_id for leaf in taken), before, after))
+            if any(t.taken for t in touched):
+                self.sim.refresh_canopy()
+                self._version += 1
+            record = WorldCut(state.day, tool, point, float(tip_height_cm), canopy,
+                              tuple(touched))
+            self.cuts.append(record)
+            return record
+
+    # -- views ---------------------------------------------------------------------------
+
+    def frame(self) -> OverheadFrame:
+        """The overhead frame of the garden as it is now (rendered once per change)."""
+        with self._lock:
+            key = (self.sim.day, self._version)
+            if self._frame is None or self._frame[0] != key:
+                frame = render_overhead(self.sim.state(), self.appearance,
+                                        px_per_cm=self.px_per_cm)
+                self._frame = (key, frame)
+            return self._frame[1]
+
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        """(image_bgr, labels) of the garden as it is now."""
+        frame = self.frame()
+        return frame.image_bgr, frame.labels
+
+    def onboard(self, camera: OnboardCamera, x_cm: float, y_cm: float) -> np.ndarray:
+        """What the on-board camera over (x_cm, y_cm) sees now (BGR)."""
+        return render_onboard(self.frame(), camera, x_cm, y_cm).image_bgr
+
+    def truth(self) -> GardenState:
+        """The simulator's state now."""
+        with self._lock:
+            return self.sim.state()
+
+    def metrics(self) -> GardenMetrics:
+        """The true coverage and diversity now."""
+        with self._lock:
+            return self.sim.metrics()
