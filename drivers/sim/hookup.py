@@ -11,7 +11,9 @@ wire, as on the real machine: nothing here is told *what* the application meant 
   least 80 % of `close_s` with the shears tilted to cutting, the world is cut at the
   shears' tip ("shears").
 - The nozzle: the valve's open time in firmware seconds times `flow_ml_per_s` is given to
-  the world at the nozzle's tip.
+  the world at the nozzle's tip. The valve is open from `F41 V1` to `F41 V0`: the host's
+  wait plus one round trip of the link, which the emulator's time scale stretches (a
+  0.3 ms round trip at 1000x adds 0.3 s, 17 mL, to a 200 mL dose).
 
 The tip of a tool is at the soil when the carriage is at `z_soil_mm` (the gantry's soil
 limit). Parts on Pi GPIO pins are not seen by the emulator; their effects are not

@@ -118,11 +118,17 @@ class ToolKit:
 
     `pin_factory`: the gpiozero pin factory for GPIO parts (default: from
     `config.gpio_factory` or $GPIOZERO_PIN_FACTORY; only made when a part is on GPIO).
+    `time_scale`: machine seconds per real second of the waits (spin-up, doses, the
+    shears' closing): the firmware emulator's time scale on the twin, 1 on a machine.
     """
 
-    def __init__(self, gantry: Gantry, config: ToolsConfig, *, pin_factory: Any = None) -> None:
+    def __init__(self, gantry: Gantry, config: ToolsConfig, *, pin_factory: Any = None,
+                 time_scale: float = 1.0) -> None:
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise ToolConfigError(f"time_scale must be a number > 0, got {time_scale}")
         self.gantry = gantry
         self.config = config
+        self.time_scale = time_scale
         uses_gpio = any(
             part.kind == "gpio"
             for part in (config.rotary.motor, config.nozzle.valve, config.shears.tilt,
@@ -258,9 +264,10 @@ class ToolKit:
             self._reprepare = True  # a reset forgets pin modes and detaches the servos
 
     async def pause(self, seconds: float) -> None:
-        """Wait `seconds` within a sequence; EmergencyStopped at once on an e-stop."""
+        """Wait `seconds` (machine time: divided by `time_scale` against an emulator that
+        runs faster) within a sequence; EmergencyStopped at once on an e-stop."""
         try:
-            await asyncio.wait_for(self._estop.wait(), seconds)
+            await asyncio.wait_for(self._estop.wait(), seconds / self.time_scale)
         except TimeoutError:
             return
         raise EmergencyStopped("e-stop: the sequence stopped", code=1)

@@ -89,12 +89,14 @@ class Rig:
         return [s.angle_deg for s in self.servos if s.pin == pin]
 
     async def toolkit(self, config: ToolsConfig | None = None, *,
-                      pin_factory: Any = None, mounted: str | None = None) -> ToolKit:
-        """A prepared ToolKit with the rack twin and the depth sensor wired."""
+                      pin_factory: Any = None, mounted: str | None = None,
+                      time_scale: float = 1.0) -> ToolKit:
+        """A prepared ToolKit with the rack twin and the depth sensor wired; `time_scale`
+        TIME_SCALE makes its waits machine seconds like the emulator's."""
         config = config or fast_config()
         if self.twin is None:
             self.twin = RackTwin(self.emulator, config.slots(), on_utm=mounted)
-        tools = ToolKit(self.gantry, config, pin_factory=pin_factory)
+        tools = ToolKit(self.gantry, config, pin_factory=pin_factory, time_scale=time_scale)
         self.toolkits.append(tools)
         calibration = DepthCalibration.fit(list(config.depth.calibration))
         if config.depth.input.kind == "firmware":
