@@ -9,8 +9,9 @@ water the nozzle gives them, and lose the leaves a tool reaches.
   around where the nozzle was), or the protocol's dose at every seed when the world is
   watered by `"protocol"` (no tools behind it, or growing a garden up to a start day).
 - Cuts: `cut(tool, point_cm, tip_height_cm)` removes, from every visible plant taller than
-  the tool's tip there, the leaves whose blade centre lies within the tool's reach of the
-  point, each with the tool's probability (a miss: the leaf is pushed aside). A cut that
+  the tool's tip there, the leaves whose blade passes within the tool's reach of the point
+  (a severed leaf is lost whole), each with the tool's probability (a miss: the leaf is
+  pushed aside). A cut that
   lands beside the plant it was meant for misses it, or hurts the neighbour there. Each
   plant that lost leaves is cut back in the simulator to the disk of the canopy it keeps:
   r' = r * sqrt(1 - removed blade area / drawn blade area).
@@ -112,6 +113,18 @@ class WorldDose:
     day: int
     point_cm: tuple[float, float]
     dose_ml: float
+
+
+def _distance_to_blade_cm(polygons: tuple[np.ndarray, ...], point: tuple[float, float]) -> float:
+    """How far `point` is from the leaf's blade (0 on or inside it), cm."""
+    best = math.inf
+    for polygon in polygons:
+        contour = np.asarray(polygon, np.float32).reshape(-1, 1, 2)
+        if len(contour) < 3:
+            continue
+        signed = cv2.pointPolygonTest(contour, (float(point[0]), float(point[1])), True)
+        best = min(best, max(0.0, -float(signed)))
+    return best
 
 
 def _blade_area_cm2(polygons: tuple[np.ndarray, ...]) -> float:
@@ -226,7 +239,7 @@ class GardenWorld:
                     continue
                 leaves = self.appearance.drawn_leaves(state, p.id)
                 reached = [leaf for leaf in leaves
-                           if math.dist(leaf.center_cm, point) <= model.reach_cm]
+                           if _distance_to_blade_cm(leaf.blades, point) <= model.reach_cm]
                 if not reached:
                     continue
                 taken = [leaf for leaf in reached if self._rng.random() < model.take_probability]

@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import dataclasses
 import datetime as dt
 import functools
 import json
@@ -35,6 +36,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 from drivers.camera import CameraError, CameraSource, Capture
 from drivers.farmbot.errors import FarmbotError
 from drivers.sim.world import GardenWorld
@@ -43,6 +46,7 @@ from drivers.tools.toolkit import short_path
 from edge.app.clock import Clock
 from edge.app.commands import (
     CommandError,
+    CorrectCommand,
     IrrigateCommand,
     PruneCommand,
     parse_command,
@@ -59,7 +63,8 @@ from edge.app.schedule import GardenSchedule, Occurrence
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 from edge.perception.prunepoints import PrunePointModel
-from edge.perception.servo import Localiser, OnboardCameraModel, servo_to
+from edge.perception.rectify import rectify
+from edge.perception.servo import Localiser, OnboardCameraModel, check_cut, servo_to
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -166,6 +171,7 @@ class GardenApp:
             1, thread_name_prefix="pp-journal")
         self._journal_pool_closed = False
         self._stuck_reported = False
+        self._corrections: dict[str, asyncio.Future[tuple[float, float] | None]] = {}
         self.healthy = True
         self.stopped = asyncio.Event()
         self.machine.listen(self._on_transition)
@@ -317,6 +323,10 @@ class GardenApp:
         if name == "estop":
             self._reply(name, reply(name, "done", cid))
             return
+        if name == "correct":
+            assert isinstance(command, CorrectCommand)
+            self._correct(command)
+            return
         refusal = self.machine.refusal(name)
         if refusal is None and name in ("prune", "irrigate", "capture") and \
                 self._action is not None and not self._action.done():
@@ -356,6 +366,31 @@ class GardenApp:
             self._spawn(name, cid, self._commanded(
                 lambda day: self.prune_session(day, plant=command.plant, rate=command.rate,
                                                tool=command.tool, manual=True)))
+
+    def _correct(self, command: CorrectCommand) -> None:
+        """An operator's answer to a cut waiting after failed servoing: a point or skip."""
+        name, cid = "correct", command.id
+        waiting = self._corrections.get(command.plant)
+        if waiting is None or waiting.done():
+            pending = sorted(p for p, f in self._corrections.items() if not f.done())
+            self._reply(name, reply(name, "refused", cid,
+                                    f"no cut of {command.plant!r} waits for a correction"
+                                    f" (waiting: {pending or 'none'})"))
+            return
+        point = None
+        if command.point_cm is not None:
+            bed = self.placement.bed
+            x, y = command.point_cm
+            if not (0 <= x <= bed.width_cm and 0 <= y <= bed.height_cm):
+                self._reply(name, reply(name, "error", cid,
+                                        f"point_cm ({x:g}, {y:g}) is outside the bed"
+                                        f" (0-{bed.width_cm:g} x 0-{bed.height_cm:g} cm)"))
+                return
+            point = (float(x), float(y))
+        waiting.set_result(point)
+        self._reply(name, reply(name, "done", cid, detail={
+            "plant": command.plant, "point_cm": list(point) if point else None,
+            "skip": point is None}))
 
     def _reply(self, name: str, doc: dict[str, Any]) -> None:
         if self.mqtt is not None:
@@ -564,9 +599,23 @@ class GardenApp:
         path = await self.worker.run("archive", self._archive, capture, day)
         await self._j(self.journal.record_image, self.cycle, day, str(path), "ok", None,
                                   capture.taken_at.isoformat())
+        if self.config.camera.calibration is not None:
+            capture = await self.worker.run("rectify", self._rectified, capture)
         self._last_capture = (day, self.clock.now(), capture)
         self._event("captured", day=day, path=str(path))
         return capture
+
+    def _rectified(self, capture: Capture) -> Capture:
+        """The capture warped into the bed half's frame at camera.px_per_cm (the archive
+        keeps the camera's own image)."""
+        calibration = self.config.camera.calibration
+        assert calibration is not None
+        half = self.config.tools.halves[self.config.garden.half]
+        bed = self.placement.bed
+        image = rectify(capture.image_bgr, calibration.fitted(),
+                        (half.origin_x_mm, half.origin_y_mm), (bed.width_cm, bed.height_cm),
+                        self.config.camera.px_per_cm)
+        return dataclasses.replace(capture, image_bgr=image, encoded=None, truth_labels=None)
 
     def _archive(self, capture: Capture, day: int) -> Path:
         folder = self.config.data_path(self.config.camera.archive_dir) / \
@@ -662,16 +711,18 @@ class GardenApp:
         else:
             keys = [action_key(self.cycle, day, c.plant, action) for c in planned]
         self.machine.to(AppState.PRUNING, f"pruning {len(planned)} plants on day {day}")
-        done, failed, skipped = [], [], []
+        done, failed, skipped, not_cut = [], [], [], []
         for cut, key in zip(planned, keys, strict=True):
             if await self._j(self.journal.is_done, key):
                 skipped.append(cut.plant)
                 continue
             outcome = await self._prune_one(day, cut, key, tool)
-            (done if outcome else failed).append(cut.plant)
-        self._event("prune session", day=day, pruned=done, failed=failed, skipped=skipped)
+            {"done": done, "failed": failed, "not cut": not_cut}[outcome].append(cut.plant)
+        self._event("prune session", day=day, pruned=done, failed=failed, skipped=skipped,
+                    not_cut=not_cut)
         return {"ok": not failed, "day": day, "pruned": done, "failed": failed,
-                "skipped": skipped, **({"reason": f"cuts failed: {failed}"} if failed else {})}
+                "skipped": skipped, "not_cut": not_cut,
+                **({"reason": f"cuts failed: {failed}"} if failed else {})}
 
     async def _history(self, day: int) -> list[GardenState]:
         """The journaled states of the days before `day` (the last history_days)."""
@@ -684,7 +735,9 @@ class GardenApp:
         rows = [r for r in await self._j(self.journal.actions, self.cycle, day, action) if r.plan]
         return [PlannedPrune.from_dict(r.plan) for r in rows if r.plan is not None]
 
-    async def _prune_one(self, day: int, cut: PlannedPrune, key: str, tool: str) -> bool:
+    async def _prune_one(self, day: int, cut: PlannedPrune, key: str, tool: str) -> str:
+        """One planned cut: servo, cut, verify. "done", "failed" or "not cut" (servoing
+        failed and the configuration or the operator said skip)."""
         half = self.config.garden.half
         while True:
             await self._checkpoint()
@@ -692,8 +745,16 @@ class GardenApp:
             await self._j(self.journal.start, key)
             try:
                 point_cm, servo = await self._servo(day, cut)
+                if point_cm is None:
+                    reason = f"not cut: {servo.get('decision')}"
+                    await self._j(self.journal.finish, key, "skipped", {"servo": servo}, reason)
+                    self._event("prune skipped", day=day, plant=cut.plant, key=key,
+                                reason=reason, servo_reason=servo.get("reason"))
+                    return "not cut"
+                before = await self._look_at(point_cm)
                 record = await self._tool_step(self.machinery.prune(
                     cut.center_cm, point_cm, tool, half=half))
+                verdict = await self._verify_cut(point_cm, before)
             except Paused:
                 await self._j(self.journal.finish,
                               key, "cancelled", error="paused: the step was aborted")
@@ -709,30 +770,60 @@ class GardenApp:
                     await self._j(self.journal.save_prune,
                                   key, self.cycle, day, cut.plant, "failed", result)
                 self._error("prune", f"{cut.plant}: {exc}", day)
-                return False
+                return "failed"
             verified = record.outcome == "done" and any(
                 s.name == "lower" and s.ok for s in record.steps)
-            doc = {**record.to_dict(), "servo": servo}
+            doc = {**record.to_dict(), "servo": servo, "cut_check": verdict}
             if not verified:
                 await self._j(self.journal.finish,
                               key, "failed", doc, "the cut could not be verified")
                 await self._j(self.journal.save_prune,
                               key, self.cycle, day, cut.plant, "unverified", doc)
                 self._error("prune", f"{cut.plant}: the cut could not be verified", day)
-                return False
+                return "failed"
             await self._j(self.journal.finish, key, "done", doc)
             await self._j(self.journal.save_prune, key, self.cycle, day, cut.plant, "done", doc)
             self._event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
                         point_cm=list(point_cm), rate=cut.rate,
                         servo_error_cm=servo.get("error_cm"),
+                        leaf_gone=verdict.get("leaf_gone") if verdict else None,
                         depth_cm=record.depth_cm, duration_s=round(record.duration_s, 3))
-            return True
+            return "done"
+
+    async def _look_at(self, point_cm: tuple[float, float]) -> np.ndarray | None:
+        """An on-board image with the head over `point_cm` (for verifying the cut); None
+        without an on-board camera, with verification off, or when the camera fails."""
+        if not self.config.perception.verify_cuts or self.onboard is None:
+            return None
+        await self._tool_step(self.machinery.travel_over(point_cm,
+                                                         half=self.config.garden.half))
+        try:
+            return (await self.onboard.capture()).image_bgr
+        except CameraError as exc:
+            log.warning("on-board camera for the cut check: %s", exc)
+            return None
+
+    async def _verify_cut(self, point_cm: tuple[float, float], before: np.ndarray | None
+                          ) -> dict[str, Any] | None:
+        """Compare the leaf's region (the image's central third) before and after the cut
+        (seed paper VI-B): whether the leaf is gone, and the images' NCC."""
+        if before is None:
+            return None
+        after = await self._look_at(point_cm)
+        if after is None or after.shape != before.shape:
+            return {"checked": False, "reason": "no comparable on-board image after the cut"}
+        h, w = before.shape[:2]
+        rows = slice(h // 3, h - h // 3)
+        cols = slice(w // 2 - (h - 2 * (h // 3)) // 2, w // 2 + (h - 2 * (h // 3)) // 2)
+        check = check_cut(before[rows, cols], after[rows, cols])
+        return {"checked": True, "leaf_gone": check.leaf_gone, "ncc": round(check.ncc, 4)}
 
     async def _servo(self, day: int, cut: PlannedPrune
-                     ) -> tuple[tuple[float, float], dict[str, Any]]:
+                     ) -> tuple[tuple[float, float] | None, dict[str, Any]]:
         """Visual servoing (seed paper VI-B): bring the on-board camera over the planned
-        point by NCC against the day's overhead image; the point to cut at (the converged
-        command, else the planned point) and what happened."""
+        point by NCC against the day's overhead image. The point to cut at (the converged
+        command; on failure what `perception.servo_failure` says: None to skip, the
+        operator's correction, or the planned point) and what happened."""
         if self.onboard is None or self.onboard_model is None:
             return cut.point_cm, {"used": False, "reason": "servoing is off"}
         sensing = self._sensing
@@ -752,16 +843,57 @@ class GardenApp:
         try:
             result = await self._tool_step(servo_to(cut.point_cm, cut.point_cm, move, look,
                                                     localiser.localise))
+            detail: dict[str, Any] = {"used": True, **result.to_dict()}
         except CameraError as exc:
             self._error("servo", f"{cut.plant}: on-board camera: {exc}", day)
-            return cut.point_cm, {"used": True, "converged": False, "reason": str(exc)}
-        detail = {"used": True, **result.to_dict()}
-        commanded = (float(result.commanded_cm[0]), float(result.commanded_cm[1]))
-        if result.converged and math.dist(commanded, cut.center_cm) > 0.1:
-            return commanded, detail
-        log.warning("servoing for %s: %s; cutting at the planned point", cut.plant,
-                    result.reason)
-        return cut.point_cm, detail
+            result, detail = None, {"used": True, "converged": False, "reason": str(exc)}
+        if result is not None and result.converged:
+            commanded = (float(result.commanded_cm[0]), float(result.commanded_cm[1]))
+            if math.dist(commanded, cut.center_cm) > 0.1:
+                return commanded, detail
+            detail["reason"] = "converged onto the plant's centre: no direction to cut"
+        policy = self.config.perception.servo_failure
+        self._event("servo failed", day=day, plant=cut.plant, reason=detail["reason"],
+                    then=policy)
+        if policy == "planned":
+            detail["decision"] = "cut at the planned point"
+            return cut.point_cm, detail
+        if policy == "operator":
+            corrected = await self._wait_for_operator(day, cut, str(detail["reason"]))
+            detail["decision"] = (f"operator: cut at {list(corrected)}" if corrected
+                                  else "operator: skip")
+            return corrected, detail
+        detail["decision"] = "skip (servo_failure = skip)"
+        return None, detail
+
+    async def _wait_for_operator(self, day: int, cut: PlannedPrune, reason: str
+                                 ) -> tuple[float, float] | None:
+        """Publish the failed cut and wait for `cmd/correct` (a point, or skip) up to
+        `perception.operator_timeout_s`; None is skip (the answer or the timeout)."""
+        timeout_s = self.config.perception.operator_timeout_s
+        future: asyncio.Future[tuple[float, float] | None] = \
+            asyncio.get_running_loop().create_future()
+        self._corrections[cut.plant] = future
+        self._set_action("waiting for an operator", cut.plant)
+        self._event("operator needed", day=day, plant=cut.plant, reason=reason,
+                    planned_point_cm=list(cut.point_cm), center_cm=list(cut.center_cm),
+                    timeout_s=timeout_s,
+                    answer=f"cmd/correct {{\"plant\": \"{cut.plant}\", \"point_cm\": [x, y]}}"
+                           " or {\"skip\": true}")
+        try:
+            return await asyncio.wait_for(asyncio.shield(future), timeout_s / self._time_rate())
+        except TimeoutError:
+            self._event("operator timeout", day=day, plant=cut.plant, timeout_s=timeout_s)
+            return None
+        finally:
+            self._corrections.pop(cut.plant, None)
+            if not future.done():
+                future.cancel()
+
+    def _time_rate(self) -> float:
+        """Simulated seconds per real second of the clock (1 on the wall clock)."""
+        rate = getattr(self.clock, "rate", 1.0)
+        return rate if isinstance(rate, (int, float)) and rate > 0 else 1.0
 
     def _why_cancelled(self) -> str:
         state = self.machine.state

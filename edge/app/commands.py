@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from edge.app.config import format_errors
 
@@ -40,6 +40,21 @@ class IrrigateCommand(_Command):
     dose_ml: float | None = Field(None, gt=0, le=5000)
 
 
+class CorrectCommand(_Command):
+    """An operator's correction of a cut waiting after failed servoing (servo_failure =
+    "operator"): cut `plant` at `point_cm` (bed cm), or `skip` it."""
+
+    plant: str = Field(min_length=1, max_length=64)
+    point_cm: tuple[float, float] | None = None
+    skip: bool = False
+
+    @model_validator(mode="after")
+    def _one(self) -> CorrectCommand:
+        if (self.point_cm is None) == (not self.skip):
+            raise ValueError("give either point_cm [x, y] or skip: true")
+        return self
+
+
 class PlainCommand(_Command):
     """pause, resume, estop, unlock, capture: no arguments."""
 
@@ -52,6 +67,7 @@ MODELS: dict[str, type[_Command]] = {
     "estop": PlainCommand,
     "unlock": PlainCommand,
     "capture": PlainCommand,
+    "correct": CorrectCommand,
 }
 
 

@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from drivers.tools.config import ToolsConfig
 from edge.errors import UserError
+from edge.perception.servo import OverheadCalibration
 
 ENV_PREFIX = "POLYPRUNE_"
 TOPIC_PART = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -170,8 +171,38 @@ class HardwareConfig(_Model):
         return self
 
 
+class CameraCalibration(_Model):
+    """Marks (or gantry positions) seen in the overhead image: gantry (x, y) mm and the
+    image pixel (col, row) of each. At least three, not on one line; an affine map is
+    fitted, and each capture is warped into the bed half's frame at `px_per_cm`."""
+
+    gantry_mm: list[tuple[float, float]] = Field(min_length=3)
+    overhead_px: list[tuple[float, float]] = Field(min_length=3)
+    max_residual_px: float = Field(8.0, gt=0, le=500, description="rms misfit allowed, px")
+
+    @model_validator(mode="after")
+    def _fits(self) -> CameraCalibration:
+        if len(self.gantry_mm) != len(self.overhead_px):
+            raise ValueError(f"{len(self.gantry_mm)} gantry_mm points but "
+                             f"{len(self.overhead_px)} overhead_px points: give them in pairs")
+        try:
+            fitted = OverheadCalibration.fit(self.gantry_mm, self.overhead_px)
+        except Exception as exc:
+            raise ValueError(str(exc)) from None
+        rms = fitted.residual_px(self.gantry_mm, self.overhead_px)
+        if rms > self.max_residual_px:
+            raise ValueError(f"the pairs do not fit one affine map: misfit {rms:.1f} px (rms)"
+                             f" > max_residual_px {self.max_residual_px:g}")
+        return self
+
+    def fitted(self) -> OverheadCalibration:
+        """The fitted affine map gantry mm -> overhead px."""
+        return OverheadCalibration.fit(self.gantry_mm, self.overhead_px)
+
+
 class CameraConfig(_Model):
-    """The overhead camera: http(s)://..., dir:/path, opencv:N or twin."""
+    """The overhead camera: http(s)://..., dir:/path, opencv:N or twin. With `calibration`,
+    images are warped into the bed half's frame (the twin renders in it already)."""
 
     source: str = "twin"
     timeout_s: float = Field(10.0, gt=0, le=300)
@@ -181,6 +212,7 @@ class CameraConfig(_Model):
     archive_dir: Path = Field(Path("images"), description="captures are kept here")
     px_per_cm: float = Field(4.0, gt=0, le=50, description="image scale on the bed, px/cm")
     twin_px_per_cm: float = Field(4.0, gt=0, le=50, description="twin render scale, px/cm")
+    calibration: CameraCalibration | None = None
 
     @field_validator("source")
     @classmethod
@@ -216,6 +248,13 @@ class PerceptionConfig(_Model):
     onboard_height_px: int = Field(480, ge=8, le=10_000)
     onboard_camera_height_cm: float = Field(70.0, gt=0, le=500,
                                             description="camera above the soil at z_safe")
+    servo_failure: Literal["skip", "operator", "planned"] = Field(
+        "skip", description="when servoing fails: skip the cut, wait for an operator's "
+                            "cmd/correct, or cut at the planned point")
+    operator_timeout_s: float = Field(900.0, gt=0, le=86_400,
+                                      description="wait for a correction this long, then skip")
+    verify_cuts: bool = Field(True, description="compare on-board images of the leaf before "
+                                                "and after each cut (needs the on-board camera)")
 
     @field_validator("onboard_camera")
     @classmethod

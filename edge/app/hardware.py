@@ -132,7 +132,8 @@ class Hardware:
         self.gantry = Gantry(self.link, GantryLimits(
             x_max_mm=hw.x_max_mm, y_max_mm=hw.y_max_mm, z_soil_mm=hw.z_soil_mm,
             z_safe_mm=hw.z_safe_mm))
-        self.tools = ToolKit(self.gantry, self.tools_config, pin_factory=self.pin_factory)
+        self.tools = ToolKit(self.gantry, self.tools_config, pin_factory=self.pin_factory,
+                             time_scale=hw.time_scale if self.emulated else 1.0)
         if self.emulator is not None and self.world is not None:
             self.hookup = WorldHookup(self.world, self.emulator, self.tools_config,
                                       half=self.config.garden.half, z_soil_mm=hw.z_soil_mm,

@@ -62,6 +62,15 @@ def test_check_config_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[
     ("[garden]\ncycle_start = 2026-05-01\n[tools.nozzle]\ndose_ml = 0\n",
      "tools.nozzle.dose_ml: Input should be greater than 0"),
     ("[garden\n", "not valid TOML"),
+    ("[garden]\ncycle_start = 2026-05-01\n[camera.calibration]\n"
+     "gantry_mm = [[0, 0], [100, 100], [200, 200]]\noverhead_px = [[0, 0], [9, 9], [18, 18]]\n",
+     "camera.calibration: calibration points are collinear"),
+    ("[garden]\ncycle_start = 2026-05-01\n[camera.calibration]\n"
+     "gantry_mm = [[0, 0], [100, 0], [0, 100], [100, 100]]\n"
+     "overhead_px = [[0, 0], [9, 0], [0, 9], [40, 40]]\n",
+     "camera.calibration: the pairs do not fit one affine map"),
+    ('[garden]\ncycle_start = 2026-05-01\n[perception]\nservo_failure = "guess"\n',
+     "perception.servo_failure: Input should be 'skip', 'operator' or 'planned'"),
 ])
 def test_errors_name_the_key_path(tmp_path: Path, text: str, expected: str) -> None:
     path = write(tmp_path, text)

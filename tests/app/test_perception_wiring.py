@@ -51,3 +51,115 @@ async def test_visual_servoing_before_the_cut_on_the_twin(make_app, probe: Probe
     servo = json.loads(record["record"])["servo"]
     assert servo["used"] and servo["iterations"] >= 1 and servo["converged"]
     assert servo["steps"][0]["observed_cm"] is not None  # the on-board view was localised
+    # the cut was checked with on-board images of the leaf before and after
+    check = json.loads(record["record"])["cut_check"]
+    assert check["checked"] and isinstance(check["ncc"], float)
+    # and the twin world was cut where the tools went, through the wire
+    assert app.twin is not None and app.twin.cuts
+    assert app.twin.cuts[-1].tool == "rotary" and app.twin.cuts[-1].taken_from("kale_1") >= 1
+    assert check["leaf_gone"]
+
+
+def _blind_onboard(app, folder) -> None:
+    """An on-board camera that gives no image (an upload folder that stays empty)."""
+    from drivers.camera import open_camera
+
+    folder.mkdir(parents=True, exist_ok=True)
+    app.onboard = open_camera(f"dir:{folder}", now=app.clock.now)
+
+
+async def test_failed_servoing_skips_the_cut_by_default(make_app, probe: Probe,
+                                                        tmp_path) -> None:
+    app = await make_app(local(31, 12, 5), servo=True,
+                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
+    _blind_onboard(app, tmp_path / "nothing")
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
+    done = await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=60)
+    assert done.json()["detail"]["not_cut"] == ["kale_1"]
+    rows = app.journal.actions(day=31)
+    assert [r.status for r in rows] == ["skipped"] and "not cut: skip" in rows[0].error
+    assert app.journal.rows("prunes") == [] and app.twin.cuts == []
+    failed = await probe.wait_for("/event", lambda m: m.json()["type"] == "servo failed")
+    assert failed.json()["then"] == "skip" and failed.json()["reason"]
+
+
+async def test_failed_servoing_waits_for_the_operators_correction(make_app, probe: Probe,
+                                                                  tmp_path) -> None:
+    app = await make_app(local(31, 12, 5), servo=True,
+                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
+    app.config = app.config.model_copy(update={"perception": app.config.perception.model_copy(
+        update={"servo_failure": "operator", "operator_timeout_s": 60.0})})
+    _blind_onboard(app, tmp_path / "nothing")
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("correct", json.dumps({"plant": "kale_1", "skip": True}))
+    early = await probe.wait_for("cmd/correct/result", lambda m: True)
+    assert early.json()["status"] == "refused" and "waits for a correction" in \
+        early.json()["reason"]
+    mark = probe.mark()
+    probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
+    needed = await probe.wait_for("/event", lambda m: m.json()["type"] == "operator needed",
+                                  timeout_s=30)
+    assert needed.json()["plant"] == "kale_1" and "cmd/correct" in needed.json()["answer"]
+    probe.command("correct", json.dumps({"plant": "kale_1", "point_cm": [500, 20]}))
+    bad = await probe.wait_for("cmd/correct/result", lambda m: m.json()["status"] == "error",
+                               after=mark)
+    assert "outside the bed" in bad.json()["reason"]
+    probe.command("correct", '{"plant": "kale_1"}')
+    malformed = await probe.wait_for("cmd/correct/result",
+                                     lambda m: "point_cm" in m.json().get("reason", ""),
+                                     after=mark)
+    assert malformed.json()["status"] == "error"
+    center = needed.json()["center_cm"]
+    point = [center[0] + 6.0, center[1]]
+    probe.command("correct", json.dumps({"plant": "kale_1", "point_cm": point}))
+    await probe.wait_for("cmd/correct/result", lambda m: m.json()["status"] == "done",
+                         after=mark)
+    await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=60)
+    record = json.loads(app.journal.rows("prunes")[0]["record"])
+    assert record["point_cm"] == point
+    assert record["servo"]["decision"].startswith("operator: cut at")
+
+
+async def test_a_calibrated_cameras_images_are_warped_into_the_bed_frame(make_app, probe: Probe,
+                                                                       tmp_path) -> None:
+    import os
+    import time
+
+    import cv2
+
+    from drivers.sim import GardenAppearance, render_overhead
+    from edge.garden.sim import GardenSimulator
+    from edge.garden.state import placement_from_dict
+    from edge.garden.types import load_parameter_set
+    from edge.perception.rectify import bed_to_image
+    from edge.perception.servo import OverheadCalibration
+    from tests.app.conftest import PLACEMENT
+
+    sim = GardenSimulator(placement_from_dict(PLACEMENT), load_parameter_set("calibrated"), 1)
+    sim.run(31)
+    bed = render_overhead(sim.state(), GardenAppearance(1), px_per_cm=2.9).image_bgr
+    camera = OverheadCalibration(((0.31, -0.02, 25.0), (0.02, 0.31, 40.0)))  # mm -> px
+    shot = cv2.warpAffine(bed, bed_to_image(camera, (150.0, 0.0), 2.9), (560, 560))
+    folder = tmp_path / "uploads"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "bed.png"), shot)
+    settled = time.time() - 5  # the folder source judges uploads by the real clock
+    os.utime(folder / "bed.png", (settled, settled))
+    marks = [(150.0, 0.0), (1650.0, 0.0), (150.0, 1500.0), (1650.0, 1500.0)]
+    pixels = [camera.to_px(*m) for m in marks]
+    app = await make_app(
+        local(31, 12, 5), segmentation="onnx",
+        camera=f'source = "dir:{folder}"\npx_per_cm = 2.9\nmax_age_s = 86400\n'
+               f"[camera.calibration]\ngantry_mm = {[list(m) for m in marks]}\n"
+               f"overhead_px = {[list(p) for p in pixels]}\n")
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("capture")
+    await probe.wait_for("cmd/capture/result", result("capture", "done"), timeout_s=30)
+    state = await app.estimate(31)
+    assert state is not None
+    assert app._sensing is not None
+    assert app._sensing.image_bgr.shape[:2] == (435, 435)  # 150 cm at 2.9 px/cm
+    assert app._sensing.px_per_cm == (2.9, 2.9)
+    archived = app.journal.rows("images")[0]
+    assert cv2.imread(archived["path"]).shape[:2] == (560, 560)  # the camera's own image kept

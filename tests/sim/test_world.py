@@ -61,15 +61,15 @@ def test_a_cut_above_the_canopy_or_beside_the_plant_takes_nothing() -> None:
 
 
 def test_the_rotary_pruner_takes_more_than_the_shears() -> None:
+    points = [leaf.center_cm for leaf in
+              grown().appearance.drawn_leaves(grown().truth(), "kale_1")[::2]]
     taken = {}
     for tool in ("rotary", "shears"):
-        world = grown()
-        state = world.truth()
-        leaves = world.appearance.drawn_leaves(state, "kale_1")
         total = 0
-        for leaf in leaves[::2]:
-            total += world.cut(tool, leaf.center_cm,
-                               world.canopy_height_cm(leaf.center_cm) - 5).taken_from("kale_1")
+        for point in points:  # one cut each in the same fresh garden
+            world = grown()
+            total += world.cut(tool, point,
+                               world.canopy_height_cm(point) - 5).taken_from("kale_1")
         taken[tool] = total
     assert taken["rotary"] > taken["shears"] > 0
 

@@ -94,10 +94,18 @@ async def test_the_nozzle_waters_the_world_where_it_is(rig: Rig) -> None:
     world, hookup, tools = await hooked(rig, mounted=None, nozzle=flow)
     await tools.irrigate({"kale_1": (50.0, 60.0), "sorrel_1": (110.0, 110.0)}, 100.0)
     assert len(world.doses) == 2
-    for dose in world.doses:
-        # the valve is open from F41 V1 to F41 V0 in firmware time: the host's wait plus
-        # one round trip, which the time scale stretches (0.5 ms real is 0.05 s here)
-        assert 100.0 <= dose.dose_ml <= 130.0
+    # the valve is open from F41 V1 to F41 V0 in firmware time: the host's wait plus one
+    # round trip of the link (stretched by the time scale), never less than the wait
+    valve = [w for w in rig.writes if w.pin == 8]
+    given, opened_at = [], None
+    for write in valve:
+        if write.value == 1 and opened_at is None:
+            opened_at = write.firmware_time_s
+        elif write.value == 0 and opened_at is not None:
+            given.append((write.firmware_time_s - opened_at) * 200.0)
+            opened_at = None
+    assert [d.dose_ml for d in world.doses] == pytest.approx(given)
+    assert all(d.dose_ml >= 99.0 for d in world.doses)
     spots = sorted(d.point_cm for d in world.doses)
     assert spots[0] == pytest.approx((50.0, 60.0), abs=0.2)
     assert spots[1] == pytest.approx((110.0, 110.0), abs=0.2)
