@@ -318,6 +318,7 @@ class FirmwareEmulator:
         self._main: asyncio.Task[None] | None = None
         self._last_activity = 0.0
         self._guard_timers: dict[int, asyncio.TimerHandle] = {}
+        self._pulse_due: dict[int, float] = {}  # pin -> firmware time its F44 pulse ends
         self._motion_hooks: list[Callable[[tuple[float, float, float]], None]] = []
         self._handlers: dict[str, Callable[[ParsedCommand], Awaitable[int]]] = {
             "G00": self._g00, "G28": self._g28, "F09": self._f09,
@@ -1040,8 +1041,10 @@ class FirmwareEmulator:
         self._write_pin(pin, int(command.get("V")), mode, "command")
         return ERROR_NONE
 
-    def _write_pin(self, pin: int, value: int, mode: ValueMode, cause: str) -> None:
-        written = self.pins.write(pin, value, mode, cause, self.now_s())
+    def _write_pin(self, pin: int, value: int, mode: ValueMode, cause: str,
+                   at_s: float | None = None) -> None:
+        written = self.pins.write(pin, value, mode, cause,
+                                  self.now_s() if at_s is None else min(at_s, self.now_s()))
         self._guard(pin, written)
 
     def _guard(self, pin: int, value: int) -> None:
@@ -1057,12 +1060,16 @@ class FirmwareEmulator:
             timeout_s = self._values[base + 1]
             if value == active and timeout_s > 0:
                 self._guard_timers[pin] = self._loop.call_later(
-                    timeout_s / self.time_scale, self._guard_expired, pin, 1 - active
+                    timeout_s / self.time_scale, self._guard_expired, pin, 1 - active,
+                    self.now_s() + timeout_s,
                 )
 
-    def _guard_expired(self, pin: int, inactive: int) -> None:
+    def _guard_expired(self, pin: int, inactive: int, due_s: float) -> None:
         self._guard_timers.pop(pin, None)
-        self.pins.write(pin, inactive, ValueMode.DIGITAL, "pin_guard", self.now_s())
+        pulse_end = self._pulse_due.get(pin)
+        if pulse_end is not None and pulse_end <= due_s:
+            return  # an F44 on this pin ends first in firmware time: a late loop woke us early
+        self.pins.write(pin, inactive, ValueMode.DIGITAL, "pin_guard", min(due_s, self.now_s()))
 
     def _cancel_guards(self) -> None:
         for timer in self._guard_timers.values():
@@ -1091,9 +1098,16 @@ class FirmwareEmulator:
             return ERROR_INVALID_COMMAND
         mode = ValueMode.ANALOG if int(command.get("M")) == 1 else ValueMode.DIGITAL
         self._write_pin(pin, int(command.get("V")), mode, "command")
-        if await self._sleep_until(self.now_s() + command.get("T") / 1000.0):
-            return self._interrupt_code()
-        self._write_pin(pin, int(command.get("W")), mode, "command")
+        until = self.now_s() + command.get("T") / 1000.0
+        self._pulse_due[pin] = until
+        try:
+            if await self._sleep_until(until):
+                return self._interrupt_code()
+        finally:
+            self._pulse_due.pop(pin, None)
+        # stamped with the firmware time it is due at: the event loop may wake late, which
+        # a high time scale would turn into firmware seconds the real board never loses
+        self._write_pin(pin, int(command.get("W")), mode, "command", at_s=until)
         return ERROR_NONE
 
     async def _f61(self, command: ParsedCommand) -> int:
