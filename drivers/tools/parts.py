@@ -26,6 +26,7 @@ from drivers.tools.errors import ToolConfigError, ToolError
 from drivers.tools.geometry import servo_angle_for_cut
 from drivers.tools.outputs import (
     AngleServo,
+    FirmwareSwitch,
     GpioSwitch,
     SpeedServo,
     Switch,
@@ -196,8 +197,15 @@ class Nozzle:
         await self.valve.set(False)
 
     async def dose(self, dose_ml: float) -> Dose:
-        """Give `dose_ml` mL: open, wait dose / flow seconds, close (also on an error)."""
+        """Give `dose_ml` mL: open for dose / flow seconds, then close (also on an error).
+        A firmware valve is timed by the firmware (F44); a GPIO valve by this host."""
         open_s = self.open_time_s(dose_ml)
+        if isinstance(self.valve, FirmwareSwitch):
+            try:
+                await self.valve.pulse(open_s)
+            finally:
+                await asyncio.shield(self.close())
+            return Dose(dose_ml, open_s)
         await self.open()
         try:
             await self.sleep(open_s)

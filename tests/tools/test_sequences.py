@@ -257,10 +257,13 @@ async def test_irrigate_visits_in_a_short_order_and_doses_each_plant(rig: Rig) -
     assert [d.dose_ml for d in record.doses] == [200.0, 200.0, 200.0]
     assert record.doses[0].open_s == pytest.approx(0.05)
     assert record.total_ml == 600.0
-    valve = [line for line in _pins(sent, "F41") if " P8 " in line]
-    assert valve == ["F41 P8 V1 M0", "F41 P8 V0 M0"] * 3 + ["F41 P8 V0 M0"]
+    valve = [line for line in _pins(sent, "F41", "F44") if " P8 " in line]
+    # each dose timed by the firmware (F44: on, 50 ms, off), then closed once more
+    assert valve == ["F44 P8 V1 W0 T50 M0", "F41 P8 V0 M0"] * 3 + ["F41 P8 V0 M0"]
+    assert rig.pin_values(VALVE)[-7:] == [(1, "command"), (0, "command"), (0, "command")] * 2 \
+        + [(0, "command")]
     assert rig.twin is not None and rig.twin.events == ["mounted nozzle"]
-    doses = [n for n, line in enumerate(sent) if line == "F41 P8 V1 M0"]
+    doses = [n for n, line in enumerate(sent) if line.startswith("F44 P8 V1")]
     for n, plant in zip(doses, ("near", "middle", "far"), strict=True):
         x_mm, y_mm = tools.transform("left").to_gantry_mm(plants[plant])
         assert sent[n - 1] == f"G00 X{x_mm:g} Y{y_mm:g} Z-40"  # at the dosing height
