@@ -149,8 +149,9 @@ class HardwareConfig(_Model):
     gpio: Literal["lgpio", "mock"] = "mock"
     time_scale: float = Field(1.0, gt=0, le=10_000,
                               description="firmware clock speed-up (emulator only)")
-    x_max_mm: float = Field(2900.0, gt=0, le=10_000)
-    y_max_mm: float = Field(1400.0, gt=0, le=10_000)
+    x_max_mm: float = Field(3200.0, gt=0, le=10_000,
+                            description="gantry travel: the rack left of the bed, two halves")
+    y_max_mm: float = Field(1500.0, gt=0, le=10_000)
     z_soil_mm: float = Field(-450.0, ge=-2000, lt=0)
     z_safe_mm: float = Field(0.0, ge=-2000, le=0)
     home_at_start: bool = True
@@ -291,6 +292,16 @@ class AppConfig(_Model):
         if self.garden.half not in self.tools.halves:
             raise ValueError(f"garden.half {self.garden.half!r} is not one of tools.halves "
                              f"({sorted(self.tools.halves)})")
+        half = self.tools.halves[self.garden.half]
+        hw = self.hardware
+        for axis, origin, size_cm, top in (("x", half.origin_x_mm, half.size_x_cm, hw.x_max_mm),
+                                           ("y", half.origin_y_mm, half.size_y_cm, hw.y_max_mm)):
+            end = origin + 10.0 * size_cm
+            if origin < 0 or end > top:
+                raise ValueError(
+                    f"tools.halves.{self.garden.half} spans {axis} {origin:g}..{end:g} mm, "
+                    f"outside the gantry's 0..{top:g} mm (hardware.{axis}_max_mm): part of "
+                    "the bed half could not be reached")
         if self.perception.servo and self.perception.onboard_camera == "twin" and \
                 self.camera.source != "twin":
             raise ValueError("perception.onboard_camera 'twin' needs camera.source 'twin'")

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from drivers.farmbot import params as P
-from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator
+from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator, Geometry
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig
 from drivers.farmbot.pty_server import PtyServer
@@ -114,7 +114,10 @@ class Hardware:
         hw = self.config.hardware
         port = hw.farmbot
         if self.emulated:
-            self.emulator = EmulatorOptions(time_scale=hw.time_scale).build()
+            # the emulated machine is as long as the configured gantry travel
+            geometry = Geometry(x_length_mm=hw.x_max_mm, y_length_mm=hw.y_max_mm,
+                                z_length_mm=max(600.0, 100.0 - hw.z_soil_mm))
+            self.emulator = EmulatorOptions(time_scale=hw.time_scale, geometry=geometry).build()
             self.server = PtyServer(self.emulator, link_path=link_path)
             await self.server.start()
             port = f"serial://{self.server.path}"

@@ -69,6 +69,8 @@ def test_check_config_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[
      "gantry_mm = [[0, 0], [100, 0], [0, 100], [100, 100]]\n"
      "overhead_px = [[0, 0], [9, 0], [0, 9], [40, 40]]\n",
      "camera.calibration: the pairs do not fit one affine map"),
+    ('[garden]\ncycle_start = 2026-05-01\nhalf = "right"\n[hardware]\nx_max_mm = 2900\n',
+     "tools.halves.right spans x 1650..3150 mm, outside the gantry's 0..2900 mm"),
     ('[garden]\ncycle_start = 2026-05-01\n[perception]\nservo_failure = "guess"\n',
      "perception.servo_failure: Input should be 'skip', 'operator' or 'planned'"),
 ])
