@@ -39,7 +39,7 @@ import numpy as np
 from drivers.sim.appearance import GardenAppearance
 from drivers.sim.camera import OnboardCamera, render_onboard
 from drivers.sim.render import OverheadFrame, render_overhead
-from edge.garden.metrics import GardenMetrics
+from edge.garden.metrics import GardenMetrics, metrics_from_labels
 from edge.garden.sim import GardenSimulator, Irrigation
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
@@ -152,6 +152,12 @@ class GardenWorld:
         self.cut_models = dict(cut_models or DEFAULT_CUT_MODELS)
         self.cuts: list[WorldCut] = []
         self.doses: list[WorldDose] = []
+        # the true garden at the end of each simulated day (before that day's cuts): its
+        # state and the metrics of its disks (the simulator's 1 cm canopy)
+        self.history: dict[int, tuple[GardenState, GardenMetrics]] = {}
+        # the metrics of the exact label map of each day's first overhead render (what the
+        # camera saw: leaves, not disks)
+        self.seen: dict[int, GardenMetrics] = {}
         self._pending: list[Irrigation] = []
         self._rng = np.random.default_rng([seed, 7919])
         self._version = 0
@@ -171,8 +177,12 @@ class GardenWorld:
         with self._lock:
             while self.sim.day < day:
                 self.sim.step()
+                self._record_day()
             self._version += 1
             return self.sim.state()
+
+    def _record_day(self) -> None:
+        self.history[self.sim.day] = (self.sim.state(), self.sim.metrics())
 
     def advance_to(self, day: int) -> GardenState:
         """Grow up to cycle day `day` (never backwards); the true state. Each day's step
@@ -184,6 +194,7 @@ class GardenWorld:
                 else:
                     doses, self._pending = self._pending, []
                     self.sim.step(doses)
+                self._record_day()
                 self._version += 1
             return self.sim.state()
 
@@ -272,6 +283,9 @@ class GardenWorld:
                 frame = render_overhead(self.sim.state(), self.appearance,
                                         px_per_cm=self.px_per_cm)
                 self._frame = (key, frame)
+                if self.sim.day not in self.seen:
+                    self.seen[self.sim.day] = metrics_from_labels(frame.labels,
+                                                                  self.placement.type_names)
             return self._frame[1]
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:

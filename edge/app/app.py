@@ -172,6 +172,7 @@ class GardenApp:
         self._journal_pool_closed = False
         self._stuck_reported = False
         self._corrections: dict[str, asyncio.Future[tuple[float, float] | None]] = {}
+        self._event_listeners: list[Callable[[dict[str, Any]], None]] = []
         self.healthy = True
         self.stopped = asyncio.Event()
         self.machine.listen(self._on_transition)
@@ -277,6 +278,15 @@ class GardenApp:
         log.info("event %s", doc)
         if self.mqtt is not None:
             self.mqtt.publish_event(doc)
+        for listener in tuple(self._event_listeners):
+            try:
+                listener(doc)
+            except Exception:
+                log.exception("event listener failed")
+
+    def add_event_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
+        """Call `listener(event document)` for every event (as published on MQTT)."""
+        self._event_listeners.append(listener)
 
     def _error(self, source: str, message: str, day: int | None = None) -> None:
         self.status.last_error = f"{source}: {message}"
@@ -656,13 +666,14 @@ class GardenApp:
         await self._j(self.journal.save_track, self.cycle, day, estimate.tracker_output)
         metrics = {"coverage": round(float(estimate.metrics.coverage), 4),
                    "diversity": round(float(estimate.metrics.diversity), 4)}
+        normalised = {t: round(float(v), 4) for t, v in estimate.metrics.normalised.items()}
         self.status.last_metrics = {"day": day, **metrics}
         if estimate.labels is not None:
             bed = self.placement.bed
             h, w = capture.image_bgr.shape[:2]
             self._sensing = Sensing(day, capture.image_bgr, estimate.labels,
                                     (w / bed.width_cm, h / bed.height_cm))
-        self._event("state estimated", day=day, **metrics)
+        self._event("state estimated", day=day, **metrics, normalised=normalised)
         return estimate.state
 
     async def _state_of(self, day: int) -> GardenState | None:

@@ -1,6 +1,7 @@
-"""`polyprune run | check-config | journal`: the service and its companions.
+"""`polyprune run | demo | check-config | journal`: the service and its companions.
 
     polyprune run --config FILE [--sim-start ISO (--sim-rate R | --sim-auto)]
+    polyprune demo [--days 60] [--tool rotary|shears] [--out DIR]   the twin, both halves
     polyprune check-config FILE                  exit 0 when valid, else the errors, exit 2
     polyprune journal list (--config FILE | --db FILE) [--table T] [--day N]
     polyprune journal export (--config FILE | --db FILE) --table T --format csv|json [-o OUT]
@@ -37,6 +38,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="with --sim-start: time stands still during actions and jumps to "
                           "the next scheduled task when idle (a whole cycle in minutes)")
     run.set_defaults(func=_run)
+
+    demo = subparsers.add_parser(
+        "demo", help="a garden cycle on the digital twin, unpruned beside pruned, with a report",
+        description="Two identical bed halves from the paper's seed placement run through the "
+                    "real application on the twin (firmware emulator, mock GPIO, twin cameras, "
+                    "a simulated garden the tools water and cut); writes a report folder.")
+    demo.add_argument("--days", type=int, default=60, help="last day of the cycle to run")
+    demo.add_argument("--start-day", type=int, default=1,
+                      help="first day the service runs (the garden grows by the protocol "
+                           "before it)")
+    demo.add_argument("--tool", choices=("rotary", "shears"), default="rotary")
+    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="report folder")
+    demo.add_argument("--first-prune-day", type=int, default=30)
+    demo.add_argument("--prune-every", type=int, default=5, help="days between prune sessions")
+    demo.add_argument("--no-servo", action="store_true", help="cut at the planned points")
+    demo.add_argument("--seed", type=int, default=1, help="the garden's seed (cycle number)")
+    demo.set_defaults(func=_demo)
 
     check = subparsers.add_parser("check-config", help="validate a configuration file")
     check.add_argument("file", type=Path)
@@ -80,6 +98,37 @@ def _run(args: argparse.Namespace) -> int:
 
         return asyncio.run(main())
     return asyncio.run(run_service(config, base_dir=args.config.parent))
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import time
+
+    from edge.app.demo import DemoOptions, run_demo
+    from edge.app.demo_report import write_report
+
+    options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool,
+                          out=args.out, first_prune_day=args.first_prune_day,
+                          prune_every_days=args.prune_every, servo=not args.no_servo,
+                          seed=args.seed)
+    t0 = time.perf_counter()
+
+    def progress(runs: list) -> None:
+        parts = []
+        for run in runs:
+            last = next((e for e in reversed(run.events) if e["type"] == "state estimated"),
+                        None)
+            cuts = sum(1 for e in run.events if e["type"] == "pruned")
+            figures = f"coverage {last['coverage']:.2f} diversity {last['diversity']:.2f}" \
+                if last else "no estimate yet"
+            parts.append(f"{run.name}: {figures}" + (f", {cuts} cuts" if cuts else ""))
+        day = min(r.done_day for r in runs)
+        print(f"[{time.perf_counter() - t0:5.0f} s] day {day:2d}/{args.days}  "
+              + " | ".join(parts), file=sys.stderr, flush=True)
+
+    run = asyncio.run(run_demo(options, progress))
+    summary = write_report(run)
+    print(f"demo done in {run.seconds:.0f} s: {summary}")
+    return 0
 
 
 def _check(args: argparse.Namespace) -> int:

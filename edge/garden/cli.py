@@ -32,7 +32,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, help="folder for a CSV per policy and a PNG plot")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.set_defaults(func=run_sim)
-    register_demo(subparsers)
 
 
 def run_sim(args: argparse.Namespace) -> int:
@@ -69,19 +68,3 @@ def run_sim(args: argparse.Namespace) -> int:
             print(f"wrote {args.out}/daily_*.csv, coverage_diversity.png, results.json",
                   file=sys.stderr)
     return 0
-
-
-def register_demo(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("demo", help="compare no pruning with the analytic policy (sim)")
-    p.add_argument("--days", type=int, default=60)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="report folder")
-    p.set_defaults(func=run_demo)
-
-
-def run_demo(args: argparse.Namespace) -> int:
-    ns = argparse.Namespace(
-        placement="paper-20", days=args.days, policy="none,analytic", params=DEFAULT_PARAMS,
-        seed=args.seed, first_prune_day=30, prune_every=5, out=args.out, json=False,
-    )
-    return run_sim(ns)

@@ -1,0 +1,168 @@
+"""The digital-twin demo: two identical bed halves from the paper's seed placement, one left
+to grow and one pruned, each run by the real application (state machine, schedule,
+journal) against the firmware emulator on a pty, gpiozero's mock pins, the twin cameras
+and a `GardenWorld` that the tools water and cut through the wire.
+
+Each half has its own simulated clock that jumps from task to task, so a 60-day cycle
+takes as long as its actions: daily irrigation, one capture and state estimation a day
+(ONNX segmentation with the location prior, bounding-disk tracking), and from the first
+prune day a prune session every few days (policy, prune points from the heatmap model,
+visual servoing, depth, cut, before / after check). The world's truth is recorded beside
+the pipeline's estimates; `edge.app.demo_report` writes the report.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from edge.app.app import GardenApp
+from edge.app.clock import SimClock
+from edge.app.config import AppConfig, parse_config
+from edge.app.service import build_app
+from edge.errors import UserError
+from edge.perception.model_card import MODELS_DIR
+
+log = logging.getLogger(__name__)
+CYCLE_START = dt.date(2026, 5, 1)
+HALVES = (("unpruned", "left", "none"), ("pruned", "right", "analytic"))
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """What the demo runs: days `start_day`..`days` of the cycle, the tool, and where the
+    report goes. `time_scale` speeds up the emulated firmware (moves, waits)."""
+
+    days: int = 60
+    start_day: int = 1
+    tool: str = "rotary"
+    out: Path = Path("out/demo")
+    first_prune_day: int = 30
+    prune_every_days: int = 5
+    servo: bool = True
+    segmentation: str = "onnx"
+    prune_points: str = "model"
+    time_scale: float = 2000.0
+    twin_px_per_cm: float = 5.8
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if self.tool not in ("rotary", "shears"):
+            raise UserError(f"--tool must be rotary or shears, got {self.tool!r}")
+        if not 1 <= self.start_day <= self.days <= 120:
+            raise UserError(f"need 1 <= start day ({self.start_day}) <= days ({self.days})"
+                            " <= 120")
+        if self.segmentation not in ("onnx", "twin-truth"):
+            raise UserError("segmentation must be onnx or twin-truth")
+
+
+@dataclass
+class HalfRun:
+    """One half's app while it runs, and what it published."""
+
+    name: str
+    half: str
+    policy: str
+    app: GardenApp
+    events: list[dict[str, Any]] = field(default_factory=list)
+    done_day: int = 0
+
+
+@dataclass
+class DemoRun:
+    """Both halves after the run (apps stopped, journals still open), and the wall time."""
+
+    options: DemoOptions
+    halves: list[HalfRun]
+    seconds: float
+
+
+def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppConfig:
+    """The application configuration of one demo half."""
+    doc: dict[str, Any] = {
+        "garden": {"id": f"demo-{name}", "cycle": options.seed, "cycle_start": CYCLE_START,
+                   # a short demo before the first prune day still has a valid schedule
+                   "cycle_days": max(options.days, options.first_prune_day + 1),
+                   "timezone": "UTC", "placement": "paper-20",
+                   "half": half, "tool": options.tool, "policy": policy,
+                   "parameters": "calibrated"},
+        "schedule": {"capture_every_min": 1440, "prune_first_day": options.first_prune_day,
+                     "prune_every_days": options.prune_every_days,
+                     "irrigation_time": dt.time(9, 0), "estimate_time": dt.time(19, 0),
+                     "prune_time": dt.time(19, 30)},
+        "mqtt": {"enabled": False},
+        "hardware": {"farmbot": "emulator", "gpio": "mock", "time_scale": options.time_scale},
+        "camera": {"source": "twin", "twin_px_per_cm": options.twin_px_per_cm,
+                   "px_per_cm": options.twin_px_per_cm},
+        "perception": {"segmentation": options.segmentation,
+                       "model": str(MODELS_DIR / "segmentation.onnx"), "tracker": "mixed",
+                       "prune_points": options.prune_points,
+                       "prune_point_model": str(MODELS_DIR / "prunepoints.onnx"),
+                       "servo": options.servo, "onboard_camera": "twin",
+                       "servo_failure": "skip", "verify_cuts": options.servo},
+        "service": {"data_dir": str((options.out / name).resolve()), "loop_tick_s": 0.5,
+                    "worker_stuck_s": 600.0},
+        "tools": {
+            # the twin's canopy is 5-25 cm tall: the depth sensor's range reaches the soil
+            "depth": {"max_cm": 60.0, "samples": 1},
+            "shears": {"settle_s": 0.1},
+        },
+    }
+    return parse_config(doc, f"demo {name}", env={})
+
+
+def _start_time(options: DemoOptions) -> dt.datetime:
+    day0 = dt.datetime.combine(CYCLE_START, dt.time(0, 0), tzinfo=dt.UTC)
+    return day0 + dt.timedelta(days=options.start_day, minutes=1)
+
+
+async def run_demo(options: DemoOptions,
+                   progress: Callable[[list[HalfRun]], None] | None = None) -> DemoRun:
+    """Run both halves to the end of day `options.days`; the stopped runs."""
+    options.out.mkdir(parents=True, exist_ok=True)
+    for name, _, _ in HALVES:
+        journal = options.out / name / "journal.sqlite"
+        for stale in (journal, journal.with_suffix(".sqlite-wal"),
+                      journal.with_suffix(".sqlite-shm")):
+            stale.unlink(missing_ok=True)  # a fresh cycle each run
+    started = time.perf_counter()
+    runs: list[HalfRun] = []
+    try:
+        for name, half, policy in HALVES:
+            config = half_config(options, name, half, policy)
+            clock = SimClock(_start_time(options), 0.0, auto_advance=True)
+            app = await build_app(config, clock=clock)
+            run = HalfRun(name, half, policy, app)
+            app.add_event_listener(run.events.append)
+            runs.append(run)
+        for run in runs:
+            await run.app.start()
+        end = dt.datetime.combine(CYCLE_START, dt.time(0, 0), tzinfo=dt.UTC) + \
+            dt.timedelta(days=options.days + 1)
+        shown = -1
+        while True:
+            for run in runs:
+                estimated = [e["day"] for e in run.events if e["type"] == "state estimated"]
+                run.done_day = max(estimated, default=run.done_day)
+                if run.app.machine.state in ("fault", "e-stopped"):
+                    raise RuntimeError(f"demo half {run.name}: {run.app.machine.state}: "
+                                       f"{run.app.status.last_error}")
+            day = min(r.done_day for r in runs)
+            if progress is not None and day != shown:
+                progress(runs)
+                shown = day
+            finished = all(r.app.clock.now() >= end or
+                           (r.done_day >= options.days and not r.app.busy) for r in runs)
+            if finished:
+                break
+            await asyncio.sleep(0.05)
+    finally:
+        for run in runs:
+            await run.app.stop("demo over")
+    return DemoRun(options, runs, time.perf_counter() - started)

@@ -1,0 +1,115 @@
+"""A short garden cycle on the digital twin through the real application: days 25-40 of
+both bed halves, pruning from day 30 every 5 days, then the report."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from drivers.farmbot.codec import CodecError, parse_command
+from edge.app.demo import DemoOptions, DemoRun, run_demo
+from edge.app.demo_report import write_report
+from edge.app.journal import Journal
+from edge.garden.state import load_placement
+
+DAYS = range(25, 41)
+
+
+@pytest.fixture(scope="module")
+def short_cycle(tmp_path_factory: pytest.TempPathFactory) -> DemoRun:
+    import asyncio
+
+    out = tmp_path_factory.mktemp("demo")
+    options = DemoOptions(days=40, start_day=25, out=out, first_prune_day=30,
+                          prune_every_days=5)
+    return asyncio.run(run_demo(options))
+
+
+def moves(run: DemoRun, name: str) -> list[tuple[float, float, float]]:
+    half = next(h for h in run.halves if h.name == name)
+    emulator = half.app.machinery.emulator  # type: ignore[attr-defined]
+    found = []
+    for line in emulator.received:
+        try:
+            command = parse_command(line)
+        except CodecError:
+            continue
+        if command.code == "G00":
+            found.append((command.get("X"), command.get("Y"), command.get("Z")))
+    return found
+
+
+def test_pruning_went_through_the_serial_link_and_the_tools(short_cycle: DemoRun) -> None:
+    pruned = next(h for h in short_cycle.halves if h.name == "pruned")
+    emulator = pruned.app.machinery.emulator  # type: ignore[attr-defined]
+    motor_on = [line for line in emulator.received if line.startswith("F41 P48 V1")]
+    cuts = [e for e in pruned.events if e["type"] == "pruned"]
+    assert len(cuts) >= 4 and len(motor_on) >= len(cuts)
+    world = pruned.app.twin
+    assert world is not None and sum(bool(c.plants) for c in world.cuts) >= len(cuts) // 2
+    assert any(p.taken for c in world.cuts for p in c.plants)
+    unpruned = next(h for h in short_cycle.halves if h.name == "unpruned")
+    assert unpruned.app.twin is not None and unpruned.app.twin.cuts == []
+
+
+def test_the_pruned_half_ends_more_diverse(short_cycle: DemoRun) -> None:
+    last = {}
+    for half in short_cycle.halves:
+        estimates = [e for e in half.events if e["type"] == "state estimated"]
+        assert [e["day"] for e in estimates] == list(DAYS)
+        last[half.name] = estimates[-1]
+    assert last["pruned"]["diversity"] > last["unpruned"]["diversity"]
+    assert last["pruned"]["coverage"] < last["unpruned"]["coverage"]
+
+
+def test_no_command_left_the_limits(short_cycle: DemoRun) -> None:
+    for half in short_cycle.halves:
+        hw = half.app.config.hardware
+        for x, y, z in moves(short_cycle, half.name):
+            assert 0 <= x <= hw.x_max_mm and 0 <= y <= hw.y_max_mm
+            assert hw.z_soil_mm <= z <= hw.z_safe_mm
+    pruned = next(h for h in short_cycle.halves if h.name == "pruned")
+    bed = load_placement("paper-20").bed
+    for cut in pruned.app.twin.cuts:  # type: ignore[union-attr]
+        assert 0 <= cut.point_cm[0] <= bed.width_cm and 0 <= cut.point_cm[1] <= bed.height_cm
+
+
+def test_the_journal_holds_every_action(short_cycle: DemoRun) -> None:
+    plants = {p.id for p in load_placement("paper-20").plants}
+    for half in short_cycle.halves:
+        with Journal(short_cycle.options.out / half.name / "journal.sqlite") as journal:
+            actions = journal.actions()
+            for day in DAYS:
+                watered = {a.plant for a in actions
+                           if a.day == day and a.action == "irrigate" and a.status == "done"}
+                assert watered == plants, (half.name, day)
+            assert {r["day"] for r in journal.rows("states")} == set(DAYS)
+            assert all(a.status in ("done", "skipped", "failed") for a in actions)
+            prunes = [a for a in actions if a.action == "prune"]
+            if half.name == "pruned":
+                assert {a.day for a in prunes} == {30, 35}
+                done = [a for a in prunes if a.status == "done"]
+                assert len(journal.rows("prunes")) >= len(done) > 0
+            else:
+                assert prunes == []
+            assert {r["day"] for r in journal.rows("doses")} == set(DAYS)
+
+
+def test_the_report(short_cycle: DemoRun) -> None:
+    summary = write_report(short_cycle)
+    out = summary.parent
+    text = summary.read_text()
+    for name in ("coverage_diversity.png", "table_ii.md", "prunes.csv", "series.csv",
+                 "overlay_day30.png", "overlay_day40.png"):
+        assert (out / name).is_file(), name
+        assert name in text or name.endswith(".csv") or name == "table_ii.md"
+    assert "| **diversity** |" in text and "Perception against the truth" in text
+    with (out / "series.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * len(DAYS)
+    assert all(0 < float(r["true_coverage"]) <= 1 for r in rows)
+    with (out / "prunes.csv").open() as f:
+        prunes = list(csv.DictReader(f))
+    assert prunes and {p["status"] for p in prunes} <= {"done", "skipped", "failed"}
+    assert not (out / "overlay_day20.png").exists()  # day 20 was not run
