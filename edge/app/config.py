@@ -265,6 +265,19 @@ class PerceptionConfig(_Model):
         return value
 
 
+class TwinConfig(_Model):
+    """The digital twin's world (camera.source = "twin" with the firmware emulator): how a
+    cut takes leaves. A leaf whose blade passes within the reach of the tool's tip is taken
+    with the probability (else pushed aside). The rotary pruner's blades reach further and
+    take more (seed paper VIII: it completes more cuts and damages neighbours); the shears
+    cut cleaner and miss more often."""
+
+    rotary_reach_cm: float = Field(4.0, gt=0, le=50)
+    rotary_take_probability: float = Field(0.8, ge=0, le=1)
+    shears_reach_cm: float = Field(2.0, gt=0, le=50)
+    shears_take_probability: float = Field(0.7, ge=0, le=1)
+
+
 class ServiceConfig(_Model):
     """Where the service keeps its data, and how it watches its worker."""
 
@@ -285,6 +298,7 @@ class AppConfig(_Model):
     tools: ToolsConfig = ToolsConfig()
     camera: CameraConfig = CameraConfig()
     perception: PerceptionConfig = PerceptionConfig()
+    twin: TwinConfig = TwinConfig()
     service: ServiceConfig = ServiceConfig()
 
     @model_validator(mode="after")

@@ -51,6 +51,9 @@ class DemoOptions:
     time_scale: float = 2000.0
     twin_px_per_cm: float = 5.8
     seed: int = 1
+    # the chosen tool's cut in the world (None: TwinConfig's defaults)
+    reach_cm: float | None = None
+    take_probability: float | None = None
 
     def __post_init__(self) -> None:
         if self.tool not in ("rotary", "shears"):
@@ -108,6 +111,9 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
                        "servo_failure": "skip", "verify_cuts": options.servo},
         "service": {"data_dir": str((options.out / name).resolve()), "loop_tick_s": 0.5,
                     "worker_stuck_s": 600.0},
+        "twin": {k: v for k, v in (
+            (f"{options.tool}_reach_cm", options.reach_cm),
+            (f"{options.tool}_take_probability", options.take_probability)) if v is not None},
         "tools": {
             # the twin's canopy is 5-25 cm tall: the depth sensor's range reaches the soil
             "depth": {"max_cm": 60.0, "samples": 1},

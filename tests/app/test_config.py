@@ -96,3 +96,12 @@ def test_secrets_come_from_the_environment_and_credentials(tmp_path: Path) -> No
     assert config.mqtt.password == "from-credential"
     with pytest.raises(UserError, match=r"mqtt\.port"):
         load_config(path, env={"POLYPRUNE_MQTT_PORT": "not-a-port"})
+
+
+def test_the_twin_cut_models_come_from_the_configuration() -> None:
+    from edge.app.demo import DemoOptions, half_config
+
+    config = half_config(DemoOptions(tool="shears", reach_cm=3.5, take_probability=0.5,
+                                     out=Path("unused")), "pruned", "right", "analytic")
+    assert config.twin.shears_reach_cm == 3.5 and config.twin.shears_take_probability == 0.5
+    assert config.twin.rotary_reach_cm == 4.0

@@ -48,6 +48,7 @@ def test_pruning_went_through_the_serial_link_and_the_tools(short_cycle: DemoRun
     assert len(cuts) >= 4 and len(motor_on) >= len(cuts)
     world = pruned.app.twin
     assert world is not None and sum(bool(c.plants) for c in world.cuts) >= len(cuts) // 2
+    assert world.cut_models["rotary"].reach_cm == pruned.app.config.twin.rotary_reach_cm
     assert any(p.taken for c in world.cuts for p in c.plants)
     unpruned = next(h for h in short_cycle.halves if h.name == "unpruned")
     assert unpruned.app.twin is not None and unpruned.app.twin.cuts == []
