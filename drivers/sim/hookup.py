@@ -29,7 +29,13 @@ from collections.abc import Callable
 from drivers.farmbot.emulator import FirmwareEmulator
 from drivers.farmbot.pins import PinWrite, ServoMove
 from drivers.sim.world import GardenWorld
-from drivers.tools.config import FirmwareOutput, FirmwareServo, ToolGeometry, ToolsConfig
+from drivers.tools.config import (
+    FirmwareOutput,
+    FirmwareServo,
+    OutputConfig,
+    ToolGeometry,
+    ToolsConfig,
+)
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
 from drivers.tools.geometry import BedTransform
@@ -60,23 +66,13 @@ class WorldHookup:
         self._valve_open: tuple[float, Position3] | None = None
         self._unwire.append(emulator.on_motion_end(self._stopped_at))
 
-        motor = tools.rotary.motor
-        if isinstance(motor, FirmwareOutput):
-            self._unwire.append(emulator.pins.on_write(
-                motor.pin, lambda e: self._motor(e, motor.active_high)))
-        else:
-            log.warning("twin: the rotary motor is on GPIO: its cuts are not simulated")
+        self._watch_output(tools.rotary.motor, self._motor, "the rotary motor", "its cuts")
         closer = tools.shears.closer
         if isinstance(closer, FirmwareServo):
             self._unwire.append(emulator.pins.on_servo(closer.pin, self._closer))
         else:
             log.warning("twin: the shears' closing servo is on GPIO: its cuts are not simulated")
-        valve = tools.nozzle.valve
-        if isinstance(valve, FirmwareOutput):
-            self._unwire.append(emulator.pins.on_write(
-                valve.pin, lambda e: self._valve(e, valve.active_high)))
-        else:
-            log.warning("twin: the water valve is on GPIO: its water is not simulated")
+        self._watch_output(tools.nozzle.valve, self._valve, "the water valve", "its water")
         depth = tools.depth.input
         if depth.kind == "firmware":
             calibration = DepthCalibration.fit(list(tools.depth.calibration))
@@ -84,6 +80,15 @@ class WorldHookup:
                                                     self.sensor_distance_cm))
         else:
             log.warning("twin: the depth sensor is on an MCP3008: it reads nothing")
+
+    def _watch_output(self, output: OutputConfig, handler: Callable[[PinWrite, bool], None],
+                      what: str, effect: str) -> None:
+        if isinstance(output, FirmwareOutput):
+            active_high = output.active_high
+            self._unwire.append(self.emulator.pins.on_write(
+                output.pin, lambda event: handler(event, active_high)))
+        else:
+            log.warning("twin: %s is on GPIO: %s are not simulated", what, effect)
 
     def close(self) -> None:
         """Unwire everything (idempotent)."""

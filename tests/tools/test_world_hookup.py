@@ -9,18 +9,9 @@ import pytest
 
 from drivers.sim.hookup import WorldHookup
 from drivers.sim.world import GardenWorld
-from edge.garden.state import placement_from_dict
 from edge.garden.types import load_parameter_set
+from tests.sim.test_world import PLACEMENT
 from tests.tools.conftest import LIMITS, TIME_SCALE, Rig, fast_config
-
-PLACEMENT = placement_from_dict({
-    "name": "pair",
-    "bed": {"width_cm": 150, "height_cm": 150},
-    "plants": [
-        {"id": "kale_1", "type": "kale", "x_cm": 50, "y_cm": 60},
-        {"id": "sorrel_1", "type": "sorrel", "x_cm": 110, "y_cm": 110},
-    ],
-})
 
 
 async def hooked(rig: Rig, mounted: str | None = "rotary_y", **config: object
