@@ -44,12 +44,12 @@ def test_image() -> np.ndarray:
 
 def run_variant(variant: str, repeats: int) -> dict[str, float]:
     image = test_image()
-    if variant in ("fp32", "int8"):
+    if variant in ("fp32", "int8", "fp32-flip-tta"):
         from edge.perception.segmentation import SegmentationModel
 
-        path = ROOT / "models" / ("segmentation.onnx" if variant == "fp32"
-                                  else "segmentation_int8.onnx")
-        model = SegmentationModel.load(path)
+        path = ROOT / "models" / ("segmentation_int8.onnx" if variant == "int8"
+                                  else "segmentation.onnx")
+        model = SegmentationModel.load(path, flip_tta=variant == "fp32-flip-tta")
 
         def once() -> None:
             model.segment(image, SCALE)
@@ -98,7 +98,7 @@ def main() -> int:
     print(f"full bed {PAPER_CROP_PX[0]} x {PAPER_CROP_PX[1]} px at"
           f" {SCALE[0]:.2f} x {SCALE[1]:.2f} px/cm, median of {args.repeats}")
     results = {}
-    for variant in ("fp32", "int8", "torch-eager"):
+    for variant in ("fp32", "int8", "fp32-flip-tta", "torch-eager"):
         proc = subprocess.run([sys.executable, __file__, "--variant", variant,
                                "--repeats", str(args.repeats)], capture_output=True, text=True)
         if proc.returncode != 0:

@@ -54,7 +54,8 @@ class TrackingEstimator:
     """Segmentation (`onnx` model or `twin-truth`) then a bounding-disk tracker by name."""
 
     def __init__(self, placement: Placement, params: ParameterSet, *, segmentation: str,
-                 tracker: str, model_path: Path | None = None, px_per_cm: float = 4.0) -> None:
+                 tracker: str, model_path: Path | None = None, px_per_cm: float = 4.0,
+                 flip_tta: bool = False) -> None:
         from edge.tracking import make_tracker
 
         self.placement = placement
@@ -68,7 +69,7 @@ class TrackingEstimator:
 
             if model_path is None or not model_path.is_file():
                 raise EstimationError(f"segmentation model {model_path} not found")
-            self.model = SegmentationModel.load(model_path)
+            self.model = SegmentationModel.load(model_path, flip_tta=flip_tta)
 
     def labels(self, capture: Capture) -> np.ndarray:
         """The capture's label map (0 soil, catalog label ids)."""

@@ -115,7 +115,7 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
                 placement, params, segmentation=config.perception.segmentation,
                 tracker=config.perception.tracker,
                 model_path=model_path(config.perception.model),
-                px_per_cm=config.camera.px_per_cm)
+                px_per_cm=config.camera.px_per_cm, flip_tta=config.perception.flip_tta)
             prune_model = None
             if config.perception.prune_points == "model":
                 prune_model = PrunePointModel.load(

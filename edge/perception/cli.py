@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--px-per-cm", type=float, nargs="+", default=[11.6],
                    help="image scale: one value, or x and y (default 11.6)")
     p.add_argument("--params", default="calibrated", help="simulator parameters for the prior")
+    p.add_argument("--flip-tta", action="store_true",
+                   help="also segment the mirror image and average (twice the time)")
     p.set_defaults(func=run_segment)
 
 
@@ -59,7 +61,7 @@ def run_segment(args: argparse.Namespace) -> int:
             raise UserError(f"cannot read garden state {args.prior}: {exc}") from None
         state = GardenState.from_dict(doc, str(args.prior))
         prior = LocationPrior.from_state(state, load_parameter_set(args.params))
-    model = SegmentationModel.load(args.model)
+    model = SegmentationModel.load(args.model, flip_tta=args.flip_tta)
     seg = model.segment(image, scale, prior)
     mask = colour_mask(seg.labels_at(image.shape[:2]))
     if not cv2.imwrite(str(args.out), mask):
