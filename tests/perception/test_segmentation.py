@@ -127,3 +127,20 @@ def test_bad_images_are_refused(model):
         model.segment(np.zeros((100, 100), np.uint8), 5.8)
     with pytest.raises(ValueError, match="8-bit BGR image"):
         model.segment(None, 5.8)  # type: ignore[arg-type]
+
+
+def test_flip_tta_averages_the_mirror_images_likelihoods() -> None:
+    import numpy as np
+
+    from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+
+    plain = SegmentationModel.load(DEFAULT_MODEL)
+    tta = SegmentationModel.load(DEFAULT_MODEL, flip_tta=True)
+    rng = np.random.default_rng(0)
+    tile = tta.card.tile_px
+    batch = rng.normal(size=(2, 3, tile, tile)).astype(np.float32)
+    mirrored = plain._run(np.ascontiguousarray(batch[..., ::-1]))[..., ::-1]
+    expected = 0.5 * (plain._run(batch) + mirrored)
+    assert np.allclose(tta._run(batch), expected, atol=1e-5)
+    out = tta._run(batch)
+    assert np.allclose(out.sum(axis=1), 1.0, atol=1e-4)  # still likelihoods
