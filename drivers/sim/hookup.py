@@ -16,8 +16,9 @@ wire, as on the real machine: nothing here is told *what* the application meant 
   0.3 ms round trip at 1000x adds 0.3 s, 17 mL, to a 200 mL dose).
 
 The tip of a tool is at the soil when the carriage is at `z_soil_mm` (the gantry's soil
-limit). Parts on Pi GPIO pins are not seen by the emulator; their effects are not
-simulated (a warning says so). Everything runs in the emulator's event loop.
+limit). A valve or motor on a Pi GPIO pin is followed through gpiozero's mock pins (its
+pin state, on the firmware's clock; the active level is the pin's); the shears' servos on
+GPIO are not followed (a warning says so). Everything runs in the emulator's event loop.
 """
 
 from __future__ import annotations
@@ -25,9 +26,12 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from typing import Any
+
+from gpiozero.pins.mock import MockFactory
 
 from drivers.farmbot.emulator import FirmwareEmulator
-from drivers.farmbot.pins import PinWrite, ServoMove
+from drivers.farmbot.pins import PinWrite, ServoMove, ValueMode
 from drivers.sim.world import GardenWorld
 from drivers.tools.config import (
     FirmwareOutput,
@@ -52,8 +56,10 @@ class WorldHookup:
     tells which tool is on the UTM. `close()` unwires it."""
 
     def __init__(self, world: GardenWorld, emulator: FirmwareEmulator, tools: ToolsConfig, *,
-                 half: str, z_soil_mm: float, rack: RackTwin | None = None) -> None:
+                 half: str, z_soil_mm: float, rack: RackTwin | None = None,
+                 pin_factory: Any = None) -> None:
         self.world = world
+        self.pin_factory = pin_factory
         self.emulator = emulator
         self.tools = tools
         self.rack = rack
@@ -83,12 +89,29 @@ class WorldHookup:
 
     def _watch_output(self, output: OutputConfig, handler: Callable[[PinWrite, bool], None],
                       what: str, effect: str) -> None:
+        active_high = output.active_high
         if isinstance(output, FirmwareOutput):
-            active_high = output.active_high
             self._unwire.append(self.emulator.pins.on_write(
                 output.pin, lambda event: handler(event, active_high)))
-        else:
-            log.warning("twin: %s is on GPIO: %s are not simulated", what, effect)
+            return
+        factory = self.pin_factory
+        if not isinstance(factory, MockFactory):
+            log.warning("twin: %s is on GPIO without gpiozero's mock pins: %s are not "
+                        "simulated", what, effect)
+            return
+        # gpiozero's mock pin records its changes; follow them on the firmware's clock
+        pin = factory.pin(output.pin)
+        original = pin._change_state
+
+        def changed(value: bool) -> bool:
+            done = bool(original(value))
+            if done:
+                handler(PinWrite(output.pin, int(bool(value)), ValueMode.DIGITAL, "gpio",
+                                 self.emulator.now_s()), active_high)
+            return done
+
+        pin._change_state = changed
+        self._unwire.append(lambda: setattr(pin, "_change_state", original))
 
     def close(self) -> None:
         """Unwire everything (idempotent)."""

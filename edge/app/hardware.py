@@ -140,7 +140,7 @@ class Hardware:
         if self.emulator is not None and self.world is not None:
             self.hookup = WorldHookup(self.world, self.emulator, self.tools_config,
                                       half=self.config.garden.half, z_soil_mm=hw.z_soil_mm,
-                                      rack=self.rack_twin)
+                                      rack=self.rack_twin, pin_factory=self.tools.pin_factory)
             self._unwire.append(self.hookup.close)
         elif self.emulator is not None and self.tools_config.depth.input.kind == "firmware":
             calibration = DepthCalibration.fit(list(self.tools_config.depth.calibration))

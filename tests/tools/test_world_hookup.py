@@ -102,3 +102,22 @@ async def test_the_nozzle_waters_the_world_where_it_is(rig: Rig) -> None:
     assert spots[1] == pytest.approx((110.0, 110.0), abs=0.2)
     hookup.close()
     assert not rig.emulator._motion_hooks  # unwired
+
+
+async def test_a_gpio_valve_waters_the_world_through_the_mock_pins(rig: Rig,
+                                                                   mock_factory) -> None:
+    world = GardenWorld(PLACEMENT, load_parameter_set("calibrated"), seed=3)
+    world.grow_to(35)
+    config = fast_config(nozzle={"valve": {"kind": "gpio", "pin": 22},
+                                 "flow_ml_per_s": 200.0, "valve_max_open_s": 2.0})
+    tools = await rig.toolkit(config, pin_factory=mock_factory, mounted=None,
+                              time_scale=TIME_SCALE)
+    hookup = WorldHookup(world, rig.emulator, config, half="left",
+                         z_soil_mm=LIMITS.z_soil_mm, rack=rig.twin, pin_factory=mock_factory)
+    await tools.irrigate({"kale_1": (50.0, 60.0)}, 100.0)
+    assert len(world.doses) == 1
+    # timed by this host (0.5 machine s = 5 ms here), stretched by the link's latency
+    assert world.doses[0].dose_ml >= 99.0
+    assert world.doses[0].point_cm == pytest.approx((50.0, 60.0), abs=0.2)
+    hookup.close()
+    assert "changed" not in repr(mock_factory.pin(22)._change_state)
