@@ -94,10 +94,13 @@ def main() -> int:
     if args.update_card:
         card_path = args.model.with_suffix(".json")
         card = json.loads(card_path.read_text())
-        card.setdefault("metrics", {})["held_out_mean_iou"] = {
+        key = "held_out_mean_iou_flip_tta" if args.flip_tta else "held_out_mean_iou"
+        card.setdefault("metrics", {})[key] = {
             "protocol": "tools/eval_segmentation.py: unseen cycle seed and placement"
                         f" {args.seed}, calibrated simulator, twin camera at 11.6 px/cm,"
-                        " compared at model scale; mean over labels present",
+                        " compared at model scale; mean over labels present"
+                        + (", each tile averaged with its mirror image" if args.flip_tta
+                           else ""),
             "days": {str(d): {"no_prior": round(r["no_prior"]["mean_iou"], 4),
                               "prior": round(r["prior"]["mean_iou"], 4)}
                      for d, r in res.items()},
