@@ -60,7 +60,8 @@ def run_variant(variant: str, repeats: int) -> dict[str, float]:
         from tools.seg.unet import UNet
 
         card_model = SegmentationModel.load(ROOT / "models" / "segmentation.onnx")
-        ckpt = torch.load(ROOT / "runs" / "segmentation" / "checkpoint.pt", weights_only=False)
+        ckpt = torch.load(ROOT / "runs" / "segmentation_s6" / "checkpoint.pt",
+                          weights_only=False)
         net = UNet(card_model.n_classes, ckpt["encoder"])
         net.load_state_dict(ckpt["model"])
         net.eval()
