@@ -237,8 +237,8 @@ class PerceptionConfig(_Model):
 
     segmentation: Literal["onnx", "twin-truth"] = "twin-truth"
     model: Path = Path("models/segmentation.onnx")
-    flip_tta: bool = Field(False, description="also segment the mirror image and average "
-                                              "(better labels, twice the time)")
+    flip_tta: bool = Field(True, description="also segment the mirror image and average "
+                                             "(better labels, twice the time)")
     tracker: Literal["bfs", "kmeans", "mixed"] = "mixed"
     prune_points: Literal["model", "baseline"] = "baseline"
     prune_point_model: Path = Path("models/prunepoints.onnx")
