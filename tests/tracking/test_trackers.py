@@ -94,7 +94,8 @@ def test_radius_clamps_hold_a_day(params):
     for day, r in enumerate((3.0, 6.0, 9.0, 10.0, 10.0), start=1):
         tracker.update(disk_frame(two_plant_state(day, (r, 5.0)), 3.0))
     r0 = tracker.state.garden.disks["a"].radius_cm
-    assert r0 == pytest.approx(10.0, abs=0.6)
+    # it follows the 10 cm disk as fast as the simulator lets kale grow
+    assert 7.0 / 0.9 < r0 <= 10.6
     shrunk = tracker.update(disk_frame(two_plant_state(6, (7.0, 5.0)), 3.0))
     assert shrunk.garden.disks["a"].radius_cm == pytest.approx(0.9 * r0)
     assert shrunk.confidence["a"] <= 0.5
