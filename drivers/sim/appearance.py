@@ -499,12 +499,17 @@ class GardenAppearance:
     they are asked for in.
     """
 
-    def __init__(self, seed: int = 0) -> None:
+    def __init__(self, seed: int = 0, *, regrow_days: int | None = None) -> None:
         if seed < 0:
             raise ValueError(f"appearance seed must be >= 0, got {seed}")
+        if regrow_days is not None and regrow_days < 1:
+            raise ValueError(f"regrow_days must be >= 1 or None, got {regrow_days}")
         self.seed = seed
+        # None: a cut leaf never comes back; else a new leaf grows in its place this many
+        # days after the cut (the plant keeps producing leaves)
+        self.regrow_days = regrow_days
         self._plants: dict[str, PlantAppearance] = {}
-        self._removed: dict[str, set[int]] = {}
+        self._removed: dict[str, dict[int, int]] = {}  # plant -> leaf id -> day it was cut
         self._cuts: list[CutRecord] = []
 
     def plant(self, plant: Plant) -> PlantAppearance:
@@ -516,9 +521,12 @@ class GardenAppearance:
             raise ValueError(f"plant {plant.id!r} was {look.type_name!r}, now {plant.type!r}")
         return look
 
-    def removed_leaf_ids(self, plant_id: str) -> frozenset[int]:
-        """Ids of the leaves cut from a plant so far."""
-        return frozenset(self._removed.get(plant_id, ()))
+    def removed_leaf_ids(self, plant_id: str, day: int | None = None) -> frozenset[int]:
+        """Ids of the leaves cut from a plant so far (on `day`, without those grown back)."""
+        cut = self._removed.get(plant_id, {})
+        if day is None or self.regrow_days is None:
+            return frozenset(cut)
+        return frozenset(i for i, on in cut.items() if day - on < self.regrow_days)
 
     @property
     def cuts(self) -> tuple[CutRecord, ...]:
@@ -529,7 +537,8 @@ class GardenAppearance:
         """A plant's leaves as drawn in `state` (cut leaves omitted), in drawing order."""
         plant = state.placement.plant(plant_id)
         return self.plant(plant).drawn_leaves(
-            state.disks[plant_id], state.stages[plant_id], self.removed_leaf_ids(plant_id)
+            state.disks[plant_id], state.stages[plant_id],
+            self.removed_leaf_ids(plant_id, state.day),
         )
 
     def cut(
@@ -561,7 +570,7 @@ class GardenAppearance:
         """Remove the given leaves of a plant (a cut at `point_cm` reaching `radius_cm`, cm,
         that took only these); recorded as a cut; returns the ids."""
         hit = tuple(int(i) for i in leaf_ids)
-        self._removed.setdefault(plant_id, set()).update(hit)
+        self._removed.setdefault(plant_id, {}).update(dict.fromkeys(hit, state.day))
         self._cuts.append(CutRecord(plant_id, (float(point_cm[0]), float(point_cm[1])),
                                     float(radius_cm), state.day, hit))
         return hit

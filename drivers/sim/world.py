@@ -14,7 +14,8 @@ water the nozzle gives them, and lose the leaves a tool reaches.
   pushed aside). A cut that
   lands beside the plant it was meant for misses it, or hurts the neighbour there. Each
   plant that lost leaves is cut back in the simulator to the disk of the canopy it keeps:
-  r' = r * sqrt(1 - removed blade area / drawn blade area).
+  r' = r * sqrt(1 - removed blade area / drawn blade area). A new leaf grows in the place
+  of a cut one `regrow_days` (10) later; the simulator regrows the radius meanwhile.
 - The tools' difference (seed paper section VIII, Table I): the rotary pruner's spinning
   blades reach 4 cm around the tip and take a reached leaf 80 % of the time (it completes
   more cuts, and takes neighbouring leaves too); the shears' jaws reach 2 cm and take a
@@ -45,6 +46,7 @@ from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 
 Watering = Literal["tools", "protocol"]
+LEAF_REGROW_DAYS = 10  # a new leaf grows where one was cut, this many days later
 
 
 @dataclass(frozen=True)
@@ -140,13 +142,14 @@ class GardenWorld:
 
     def __init__(self, placement: Placement, params: ParameterSet, *, seed: int = 0,
                  px_per_cm: float = 4.0, watering: Watering = "tools",
-                 cut_models: Mapping[str, CutModel] | None = None) -> None:
+                 cut_models: Mapping[str, CutModel] | None = None,
+                 regrow_days: int | None = LEAF_REGROW_DAYS) -> None:
         if watering not in ("tools", "protocol"):
             raise ValueError(f"watering must be 'tools' or 'protocol', got {watering!r}")
         self.placement = placement
         self.params = params
         self.sim = GardenSimulator(placement, params, seed)
-        self.appearance = GardenAppearance(seed=seed)
+        self.appearance = GardenAppearance(seed=seed, regrow_days=regrow_days)
         self.px_per_cm = px_per_cm
         self.watering: Watering = watering
         self.cut_models = dict(cut_models or DEFAULT_CUT_MODELS)

@@ -116,3 +116,16 @@ def test_bad_input_is_refused_with_the_reason() -> None:
         GardenWorld(PLACEMENT, load_parameter_set("calibrated"), watering="rain")  # type: ignore[arg-type]
     outside = world.water((500.0, 10.0), 100.0)  # recorded, lost
     assert outside.dose_ml == 100.0 and world.water_given_ml(outside.day) == 100.0
+
+
+def test_a_cut_leaf_grows_back_after_the_regrowth_time() -> None:
+    world = grown(30)
+    point = outer_leaf(world, "kale_1")
+    cut = world.cut("rotary", point, world.canopy_height_cm(point) - 5.0)
+    taken = {i for p in cut.plants if p.plant_id == "kale_1" for i in p.taken}
+    assert taken
+    drawn = {leaf.leaf_id for leaf in world.appearance.drawn_leaves(world.truth(), "kale_1")}
+    assert not taken & drawn
+    world.grow_to(30 + world.appearance.regrow_days)
+    drawn = {leaf.leaf_id for leaf in world.appearance.drawn_leaves(world.truth(), "kale_1")}
+    assert taken <= drawn
