@@ -265,8 +265,10 @@ class DepthConfig(_Model):
 
     `calibration`: measured (raw reading 0-1023, distance cm) pairs; a curve
     distance = 1 / (a * raw + b) is fitted to them. Readings whose distance falls outside
-    `min_cm`..`max_cm` are refused. `sensor_dx_mm`, `sensor_dy_mm`: the sensor's offset
-    from the carriage's (x, y): it is moved over the prune point to measure.
+    `min_cm`..`max_cm` are refused; one beyond `max_cm` (a low canopy under a high safe
+    height) is measured again after lowering `descent_cm`, up to `max_descents` times.
+    `sensor_dx_mm`, `sensor_dy_mm`: the sensor's offset from the carriage's (x, y): it is
+    moved over the prune point to measure.
     """
 
     input: AnalogInputConfig = FirmwareAnalogInput(pin=54)
@@ -277,6 +279,10 @@ class DepthConfig(_Model):
     max_fit_error_cm: float = Field(5.0, gt=0, le=50, description="worst pair misfit allowed")
     sensor_dx_mm: float = Field(0.0, ge=-500, le=500)
     sensor_dy_mm: float = Field(-50.0, ge=-500, le=500)
+    max_descents: int = Field(2, ge=0, le=10,
+                              description="a canopy beyond max_cm: lower this often and "
+                                          "measure again")
+    descent_cm: float = Field(15.0, gt=0, le=100, description="how far each descent lowers")
 
     @model_validator(mode="after")
     def _checks(self) -> DepthConfig:

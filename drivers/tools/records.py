@@ -47,6 +47,7 @@ class PruneRecord:
     steps: tuple[StepRecord, ...]
     depth_cm: float | None = None
     depth_raw: float | None = None
+    z_measure_mm: float | None = None
     cut_angle_deg: float | None = None
     servo_angle_deg: float | None = None
     orthogonality_deg: float | None = None

@@ -40,8 +40,8 @@ from drivers.farmbot.errors import EmergencyStopped, FarmbotError, LinkLost
 from drivers.farmbot.gantry import Gantry
 from drivers.farmbot.link import LinkState
 from drivers.tools.config import ToolsConfig
-from drivers.tools.depth import DepthSensor
-from drivers.tools.errors import SequenceFailed, ToolConfigError
+from drivers.tools.depth import DepthReading, DepthSensor
+from drivers.tools.errors import DepthOutOfRange, SequenceFailed, ToolConfigError
 from drivers.tools.geometry import (
     BedTransform,
     cut_height,
@@ -387,9 +387,11 @@ class ToolKit:
                 await self.motion.travel_xy(*sensor_xy)
             z_measure = self.motion.z_safe_mm
             async with steps.step("measure depth") as detail:
-                reading = await self.depth.measure()
+                reading, z_measure = await self._measure_depth(z_measure, detail)
                 found["depth_cm"], found["depth_raw"] = reading.cm, reading.raw
-                detail.update(depth_cm=reading.cm, raw=reading.raw, samples=list(reading.samples))
+                found["z_measure_mm"] = z_measure
+                detail.update(depth_cm=reading.cm, raw=reading.raw, samples=list(reading.samples),
+                              z_mm=z_measure)
             height = cut_height(
                 z_measure, reading.cm, sensor_above_tip_mm=geometry.sensor_above_tip_mm,
                 overshoot_cm=self.config.cut_overshoot_cm, z_soil_mm=self.gantry.limits.z_soil_mm,
@@ -425,6 +427,29 @@ class ToolKit:
                                  record) from exc
         return self._prune_record(tool, variant, half, center, point, point_mm, steps, outcome,
                                   found, error)
+
+    async def _measure_depth(self, z_mm: float, detail: dict[str, Any]
+                             ) -> tuple[DepthReading, float]:
+        """The depth reading and the carriage z it was taken at: a canopy beyond the
+        sensor's range is measured again from lower down (DepthConfig.max_descents)."""
+        config = self.config.depth
+        floor_mm = self.gantry.limits.z_soil_mm
+        descents = []
+        while True:
+            try:
+                return await self.depth.measure(), z_mm
+            except DepthOutOfRange as exc:
+                too_far = exc.cm is None or exc.cm > config.max_cm
+                lower = max(z_mm - 10.0 * config.descent_cm, floor_mm)
+                if not too_far or len(descents) >= config.max_descents or lower >= z_mm:
+                    if descents:
+                        raise DepthOutOfRange(f"{exc} (also after lowering to {descents} mm)",
+                                              raw=exc.raw, cm=exc.cm) from None
+                    raise
+                await self.motion.move_z(lower)
+                z_mm = lower
+                descents.append(round(lower, 1))
+                detail["descents_mm"] = descents
 
     async def _cut_rotary(self, steps: StepLog, z_cut_mm: float, z_measure_mm: float) -> None:
         config = self.config.rotary

@@ -114,11 +114,7 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
         "twin": {k: v for k, v in (
             (f"{options.tool}_reach_cm", options.reach_cm),
             (f"{options.tool}_take_probability", options.take_probability)) if v is not None},
-        "tools": {
-            # the twin's canopy is 5-25 cm tall: the depth sensor's range reaches the soil
-            "depth": {"max_cm": 60.0, "samples": 1},
-            "shears": {"settle_s": 0.1},
-        },
+        "tools": {"depth": {"samples": 1}, "shears": {"settle_s": 0.1}},
     }
     return parse_config(doc, f"demo {name}", env={})
 

@@ -272,7 +272,6 @@ dose_z_mm = -40.0
 slot = {{ x_mm = 20, y_mm = 100, z_mm = -60.0, speed_pct = 100.0, pull_out_dx_mm = 60.0 }}
 [tools.depth]
 samples = 1
-max_cm = 60.0
 {extra}
 """
 

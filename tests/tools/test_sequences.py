@@ -17,7 +17,7 @@ from drivers.tools.errors import (
     TravelRefused,
 )
 
-from .conftest import Rig, fast_config, wait_until
+from .conftest import LIMITS, Rig, fast_config, wait_until
 
 MOTOR, VALVE, CLOSER, ANGLE, TILT = 48, 8, 5, 11, 6
 
@@ -350,3 +350,38 @@ async def test_a_deep_cut_is_clamped_at_the_soil_and_the_tool_can_go_back(rig: R
     assert [s.name for s in record.steps][-2:] == ["return tool", "make safe"]
     assert rig.twin is not None and rig.twin.events == ["mounted rotary_x", "returned rotary_x"]
     assert tools.rack.mounted is None
+
+
+async def test_a_low_canopy_is_measured_again_from_lower_down(rig: Rig) -> None:
+    from drivers.tools.depth import DepthCalibration
+    from drivers.tools.emulation import attach_depth_sensor
+
+    tools = await rig.toolkit()
+    config = fast_config()
+    # a 5 cm canopy under the sensor: 55 cm away from the safe height (beyond 40 cm)
+    attach_depth_sensor(rig.emulator, config.depth.input.pin,
+                        DepthCalibration.fit(list(config.depth.calibration)),
+                        lambda position: (position[2] - LIMITS.z_soil_mm) / 10 + 8.0 - 5.0)
+    record = await tools.prune((40.0, 60.0), (52.0, 60.0), "rotary")
+    assert record.outcome == "done"
+    measure = next(s for s in record.steps if s.name == "measure depth")
+    assert measure.detail["descents_mm"] == [-150.0]
+    assert record.z_measure_mm == -150.0
+    assert record.depth_cm == pytest.approx((-150.0 - LIMITS.z_soil_mm) / 10 + 3.0, abs=0.5)
+    # the tip went 5 cm into the canopy: 5 cm canopy, so down to the soil line
+    assert record.z_cut_mm == pytest.approx(LIMITS.z_soil_mm, abs=6.0)
+
+
+async def test_nothing_in_range_after_the_descents_fails_safely(rig: Rig) -> None:
+    from drivers.tools.depth import DepthCalibration
+    from drivers.tools.emulation import attach_depth_sensor
+
+    tools = await rig.toolkit()
+    config = fast_config()
+    attach_depth_sensor(rig.emulator, config.depth.input.pin,
+                        DepthCalibration.fit(list(config.depth.calibration)),
+                        lambda position: float("inf"))  # no echo at all
+    with pytest.raises(SequenceFailed, match="also after lowering"):
+        await tools.prune((40.0, 60.0), (52.0, 60.0), "rotary")
+    assert rig.emulator.position_mm[2] == 0.0  # raised again
+    assert rig.emulator.pins.value(MOTOR) == 0
