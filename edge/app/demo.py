@@ -32,6 +32,7 @@ from edge.perception.model_card import MODELS_DIR
 log = logging.getLogger(__name__)
 CYCLE_START = dt.date(2026, 5, 1)
 HALVES = (("unpruned", "left", "none"), ("pruned", "right", "analytic"))
+STALL_S = 300.0  # no half finished a day for this long (real time): give up
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,7 @@ async def run_demo(options: DemoOptions,
             await run.app.start()
         end = dt.datetime.combine(CYCLE_START, dt.time(0, 0), tzinfo=dt.UTC) + \
             dt.timedelta(days=options.days + 1)
-        shown = -1
+        shown, moved_at = -1, time.monotonic()
         while True:
             for run in runs:
                 estimated = [e["day"] for e in run.events if e["type"] == "state estimated"]
@@ -156,9 +157,14 @@ async def run_demo(options: DemoOptions,
                     raise RuntimeError(f"demo half {run.name}: {run.app.machine.state}: "
                                        f"{run.app.status.last_error}")
             day = min(r.done_day for r in runs)
-            if progress is not None and day != shown:
-                progress(runs)
-                shown = day
+            if day != shown:
+                if progress is not None:
+                    progress(runs)
+                shown, moved_at = day, time.monotonic()
+            elif time.monotonic() - moved_at > STALL_S:
+                raise RuntimeError(f"demo stalled at day {day} for {STALL_S:.0f} s: "
+                                   + "; ".join(f"{r.name} {r.app.machine.state}"
+                                               f" ({r.app.status.last_error})" for r in runs))
             finished = all(r.app.clock.now() >= end or
                            (r.done_day >= options.days and not r.app.busy) for r in runs)
             if finished:
