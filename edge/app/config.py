@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from drivers.sim.world import DEFAULT_CUT_MODELS, CutModel
 from drivers.tools.config import ToolsConfig
 from edge.errors import UserError
 from edge.perception.servo import OverheadCalibration
@@ -274,10 +275,17 @@ class TwinConfig(_Model):
     take more (seed paper VIII: it completes more cuts and damages neighbours); the shears
     cut cleaner and miss more often."""
 
-    rotary_reach_cm: float = Field(4.0, gt=0, le=50)
-    rotary_take_probability: float = Field(0.8, ge=0, le=1)
-    shears_reach_cm: float = Field(2.0, gt=0, le=50)
-    shears_take_probability: float = Field(0.7, ge=0, le=1)
+    rotary_reach_cm: float = Field(DEFAULT_CUT_MODELS["rotary"].reach_cm, gt=0, le=50)
+    rotary_take_probability: float = Field(DEFAULT_CUT_MODELS["rotary"].take_probability,
+                                           ge=0, le=1)
+    shears_reach_cm: float = Field(DEFAULT_CUT_MODELS["shears"].reach_cm, gt=0, le=50)
+    shears_take_probability: float = Field(DEFAULT_CUT_MODELS["shears"].take_probability,
+                                           ge=0, le=1)
+
+    def cut_models(self) -> dict[str, CutModel]:
+        """The world's cut model of each tool."""
+        return {"rotary": CutModel(self.rotary_reach_cm, self.rotary_take_probability),
+                "shears": CutModel(self.shears_reach_cm, self.shears_take_probability)}
 
 
 class ServiceConfig(_Model):

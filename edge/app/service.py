@@ -22,7 +22,7 @@ from typing import Any
 
 from drivers.camera import CameraError, TwinSource, open_camera
 from drivers.sim import OnboardCamera
-from drivers.sim.world import CutModel, GardenWorld
+from drivers.sim.world import GardenWorld
 from edge.app.app import GardenApp
 from edge.app.clock import Clock, WallClock
 from edge.app.config import AppConfig
@@ -88,16 +88,11 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
         twin = None
         if config.camera.source == "twin":
             # with the firmware emulator the tools water and cut the world through the wire
-            t = config.twin
             twin = GardenWorld(placement, params, seed=config.garden.cycle,
                                px_per_cm=config.camera.twin_px_per_cm,
                                watering="tools" if config.hardware.farmbot == "emulator"
                                else "protocol",
-                               cut_models={
-                                   "rotary": CutModel(t.rotary_reach_cm,
-                                                      t.rotary_take_probability),
-                                   "shears": CutModel(t.shears_reach_cm,
-                                                      t.shears_take_probability)})
+                               cut_models=config.twin.cut_models())
             # the garden grew by the protocol until the day before the service took it over
             started = GardenSchedule(config.garden, config.schedule).day_of(clock.now())
             twin.grow_to(max(0, started - 1))
