@@ -75,7 +75,13 @@ class HalfRun:
     policy: str
     app: GardenApp
     events: list[dict[str, Any]] = field(default_factory=list)
-    done_day: int = 0
+    done_day: int = 0  # the last day whose state was estimated
+
+    def record(self, event: dict[str, Any]) -> None:
+        """The app's event listener: keep every event, follow the estimated days."""
+        self.events.append(event)
+        if event["type"] == "state estimated":
+            self.done_day = max(self.done_day, int(event["day"]))
 
 
 @dataclass
@@ -142,7 +148,7 @@ async def run_demo(options: DemoOptions,
             clock = SimClock(_start_time(options), 0.0, auto_advance=True)
             app = await build_app(config, clock=clock)
             run = HalfRun(name, half, policy, app)
-            app.add_event_listener(run.events.append)
+            app.add_event_listener(run.record)
             runs.append(run)
         for run in runs:
             await run.app.start()
@@ -151,8 +157,6 @@ async def run_demo(options: DemoOptions,
         shown, moved_at = -1, time.monotonic()
         while True:
             for run in runs:
-                estimated = [e["day"] for e in run.events if e["type"] == "state estimated"]
-                run.done_day = max(estimated, default=run.done_day)
                 if run.app.machine.state in ("fault", "e-stopped"):
                     raise RuntimeError(f"demo half {run.name}: {run.app.machine.state}: "
                                        f"{run.app.status.last_error}")
