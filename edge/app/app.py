@@ -151,6 +151,9 @@ class GardenApp:
         self.onboard = onboard
         self.onboard_model = onboard_model
         self._sensing: Sensing | None = None
+        self._localiser: tuple[Sensing, Localiser] | None = None  # for the day's image
+        # the last on-board image and the bed point the head was commanded over for it
+        self._onboard_seen: tuple[tuple[float, float], np.ndarray] | None = None
         self.schedule = GardenSchedule(config.garden, config.schedule)
         self.machine = Machine()
         self.worker = Worker()
@@ -762,7 +765,7 @@ class GardenApp:
                     self._event("prune skipped", day=day, plant=cut.plant, key=key,
                                 reason=reason, servo_reason=servo.get("reason"))
                     return "not cut"
-                before = await self._look_at(point_cm)
+                before = await self._look_at(point_cm, reuse=True)
                 record = await self._tool_step(self.machinery.prune(
                     cut.center_cm, point_cm, tool, half=half))
                 verdict = await self._verify_cut(point_cm, before)
@@ -801,11 +804,16 @@ class GardenApp:
                         depth_cm=record.depth_cm, duration_s=round(record.duration_s, 3))
             return "done"
 
-    async def _look_at(self, point_cm: tuple[float, float]) -> np.ndarray | None:
+    async def _look_at(self, point_cm: tuple[float, float], *,
+                       reuse: bool = False) -> np.ndarray | None:
         """An on-board image with the head over `point_cm` (for verifying the cut); None
-        without an on-board camera, with verification off, or when the camera fails."""
+        without an on-board camera, with verification off, or when the camera fails.
+        `reuse`: servoing's last image when it was taken over this point."""
         if not self.config.perception.verify_cuts or self.onboard is None:
             return None
+        seen, self._onboard_seen = self._onboard_seen, None
+        if reuse and seen is not None and math.dist(seen[0], point_cm) < 1e-6:
+            return seen[1]
         await self._tool_step(self.machinery.travel_over(point_cm,
                                                          half=self.config.garden.half))
         try:
@@ -816,17 +824,17 @@ class GardenApp:
 
     async def _verify_cut(self, point_cm: tuple[float, float], before: np.ndarray | None
                           ) -> dict[str, Any] | None:
-        """Compare the leaf's region (the image's central third) before and after the cut
-        (seed paper VI-B): whether the leaf is gone, and the images' NCC."""
+        """Compare the leaf's region (a centred square a third of the image high) before and
+        after the cut (seed paper VI-B): whether the leaf is gone, and the images' NCC."""
         if before is None:
             return None
         after = await self._look_at(point_cm)
         if after is None or after.shape != before.shape:
             return {"checked": False, "reason": "no comparable on-board image after the cut"}
         h, w = before.shape[:2]
-        rows = slice(h // 3, h - h // 3)
-        cols = slice(w // 2 - (h - 2 * (h // 3)) // 2, w // 2 + (h - 2 * (h // 3)) // 2)
-        check = check_cut(before[rows, cols], after[rows, cols])
+        half = h // 6
+        region = (slice(h // 2 - half, h // 2 + half), slice(w // 2 - half, w // 2 + half))
+        check = check_cut(before[region], after[region])
         return {"checked": True, "leaf_gone": check.leaf_gone, "ncc": round(check.ncc, 4)}
 
     async def _servo(self, day: int, cut: PlannedPrune
@@ -842,14 +850,21 @@ class GardenApp:
             return cut.point_cm, {"used": False, "reason": "no overhead image of the day"}
         half = self.config.garden.half
         self._set_action("servoing", cut.plant)
-        localiser = await self.worker.run("localiser", Localiser, sensing.image_bgr,
-                                          sensing.px_per_cm, self.onboard_model)
+        if self._localiser is None or self._localiser[0] is not sensing:
+            self._localiser = (sensing, await self.worker.run(
+                "localiser", Localiser, sensing.image_bgr, sensing.px_per_cm,
+                self.onboard_model))
+        localiser = self._localiser[1]
+        head: list[tuple[float, float]] = []
 
         async def move(point_cm: tuple[float, float]) -> None:
             await self.machinery.travel_over(point_cm, half=half)
+            head[:] = [point_cm]
 
         async def look() -> Any:
-            return (await self.onboard.capture()).image_bgr  # type: ignore[union-attr]
+            image = (await self.onboard.capture()).image_bgr  # type: ignore[union-attr]
+            self._onboard_seen = (head[0], image) if head else None
+            return image
 
         try:
             result = await self._tool_step(servo_to(cut.point_cm, cut.point_cm, move, look,
