@@ -33,8 +33,8 @@ import atexit
 import contextlib
 import logging
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NoReturn
 
 from drivers.farmbot.errors import EmergencyStopped, FarmbotError, LinkLost
 from drivers.farmbot.gantry import Gantry
@@ -296,6 +296,20 @@ class ToolKit:
                 f"unknown bed half {half!r} (configured: {sorted(self.config.halves)})"
             ) from None
 
+    async def _failed(self, steps: StepLog, exc: BaseException, what: str,
+                      record_of: Callable[[Outcome, str], Any]) -> NoReturn:
+        """A sequence stopped by `exc`: recover (everything safe), then re-raise a
+        cancellation as it is, anything else as SequenceFailed with the record
+        `record_of(outcome, error)`."""
+        error = f"{type(exc).__name__}: {exc}"
+        failed_step = steps.current or "?"
+        outcome = await self.recover(steps, exc)
+        record = record_of(outcome, error)
+        log.error("%s %s at step %s: %s", what, outcome, failed_step, error)
+        if isinstance(exc, asyncio.CancelledError):
+            raise exc
+        raise SequenceFailed(f"{what} {outcome} at step {failed_step!r}: {exc}", record) from exc
+
     async def recover(self, steps: StepLog, exc: BaseException) -> Outcome:
         """After `exc` stopped a sequence: make safe (shielded against a second
         cancellation, recorded as a step of `steps`), raise the tool if the gantry still
@@ -414,17 +428,9 @@ class ToolKit:
             async with steps.step("make safe") as detail:
                 detail["failures"] = await self.make_safe()
         except BaseException as exc:
-            error = f"{type(exc).__name__}: {exc}"
-            failed_step = steps.current or "?"
-            outcome = await self.recover(steps, exc)
-            record = self._prune_record(tool, variant, half, center, point, point_mm, steps,
-                                        outcome, found, error)
-            log.error("prune %s at %s cm %s at step %s: %s", tool, point, outcome, failed_step,
-                      error)
-            if isinstance(exc, asyncio.CancelledError):
-                raise
-            raise SequenceFailed(f"prune with {tool} {outcome} at step {failed_step!r}: {exc}",
-                                 record) from exc
+            await self._failed(steps, exc, f"prune with {tool} at {point} cm", lambda o, e: (
+                self._prune_record(tool, variant, half, center, point, point_mm, steps, o,
+                                   found, e)))
         return self._prune_record(tool, variant, half, center, point, point_mm, steps, outcome,
                                   found, error)
 
@@ -567,14 +573,8 @@ class ToolKit:
             async with steps.step("make safe") as detail:
                 detail["failures"] = await self.make_safe()
         except BaseException as exc:
-            error = f"{type(exc).__name__}: {exc}"
-            failed_step = steps.current or "?"
-            outcome = await self.recover(steps, exc)
-            record = self._irrigation_record(half, order, doses, path_mm, steps, outcome, error)
-            if isinstance(exc, asyncio.CancelledError):
-                raise
-            raise SequenceFailed(f"irrigation {outcome} at step {failed_step!r}: {exc}",
-                                 record) from exc
+            await self._failed(steps, exc, "irrigation", lambda o, e: self._irrigation_record(
+                half, order, doses, path_mm, steps, o, e))
         return self._irrigation_record(half, order, doses, path_mm, steps, outcome, error)
 
     def _irrigation_record(self, half: str, order: list[str], doses: list[PlantDose],
