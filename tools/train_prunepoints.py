@@ -25,6 +25,7 @@ import torch
 from torch.nn import functional as F
 
 from edge.perception.prunepoints import CROP_RADII
+from tools.checkpoints import resume
 from tools.pp.data import SOURCE_TYPES, garden_samples, gaussian_heatmap, source_samples
 from tools.pp.net import HeatmapDANN, HeatmapExport
 from tools.seg.export import write_card
@@ -89,12 +90,7 @@ def main() -> int:
         args.resume = True
         args.iterations = torch.load(ckpt_path, weights_only=False)["iteration"]
     if args.resume and ckpt_path.exists():
-        ck = torch.load(ckpt_path, weights_only=False)
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        start = ck["iteration"]
-        rng.bit_generator.state = ck["rng"]
+        start = resume(ckpt_path, net, opt, sched, rng)["iteration"]
     m_t, s_t = torch.tensor(mean).view(1, 3, 1, 1), torch.tensor(std).view(1, 3, 1, 1)
 
     def tensor(imgs: list[np.ndarray]) -> torch.Tensor:

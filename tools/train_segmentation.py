@@ -23,6 +23,7 @@ import torch
 from torch.nn import functional as F
 
 from edge.garden.types import plant_catalog
+from tools.checkpoints import resume
 from tools.seg.data import CAMERA_PX_PER_CM, PatchSampler, build_dataset, load_samples, save_samples
 from tools.seg.export import export_onnx, quantize_int8, write_card
 from tools.seg.unet import ENCODERS, UNet
@@ -111,12 +112,7 @@ def main() -> int:
             args.iterations = start_at = int(init["iteration"])
         print(f"initialised from {args.init_from}: {init_note}")
     if args.resume and ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, weights_only=False)
-        net.load_state_dict(ckpt["model"])
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        start = ckpt["iteration"]
-        rng.bit_generator.state = ckpt["rng"]
+        start = resume(ckpt_path, net, opt, sched, rng)["iteration"]
         print(f"resumed {ckpt_path} at iteration {start}")
     sampler = PatchSampler(samples, args.patch, rng)
     w_t = torch.tensor(weights, dtype=torch.float32)
