@@ -19,6 +19,14 @@ from typing import Any, Literal
 Outcome = Literal["done", "failed", "cancelled", "estopped"]
 
 
+class _JsonRecord:
+    """A dataclass record that turns into JSON-ready data."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as JSON-ready data."""
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+
 @dataclass(frozen=True)
 class StepRecord:
     """One step: `name`, start and duration (s), `ok`, details (units in the keys)."""
@@ -32,7 +40,7 @@ class StepRecord:
 
 
 @dataclass(frozen=True)
-class PruneRecord:
+class PruneRecord(_JsonRecord):
     """One prune: inputs, what was measured and chosen, every step, the outcome."""
 
     tool: str
@@ -55,10 +63,6 @@ class PruneRecord:
     clamped_at_soil: bool = False
     error: str | None = None
 
-    def to_dict(self) -> dict[str, Any]:
-        """The record as JSON-ready data."""
-        return dataclasses.asdict(self)
-
 
 @dataclass(frozen=True)
 class PlantDose:
@@ -71,7 +75,7 @@ class PlantDose:
 
 
 @dataclass(frozen=True)
-class IrrigationRecord:
+class IrrigationRecord(_JsonRecord):
     """One irrigation round: the visiting order, the doses, every step, the outcome."""
 
     half: str
@@ -85,13 +89,9 @@ class IrrigationRecord:
     steps: tuple[StepRecord, ...]
     error: str | None = None
 
-    def to_dict(self) -> dict[str, Any]:
-        """The record as JSON-ready data."""
-        return dataclasses.asdict(self)
-
 
 @dataclass(frozen=True)
-class PartRecord:
+class PartRecord(_JsonRecord):
     """One bring-up exercise of a part (`polyprune hw ...`): its steps and outcome."""
 
     part: str
@@ -100,10 +100,6 @@ class PartRecord:
     outcome: Outcome
     steps: tuple[StepRecord, ...]
     error: str | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        """The record as JSON-ready data."""
-        return dataclasses.asdict(self)
 
 
 class StepLog:
