@@ -906,20 +906,20 @@ class GardenApp:
                     timeout_s=timeout_s,
                     answer=f"cmd/correct {{\"plant\": \"{cut.plant}\", \"point_cm\": [x, y]}}"
                            " or {\"skip\": true}")
+        # the timeout runs on the garden's clock (wall or simulated), like the schedule
+        deadline = asyncio.ensure_future(self.clock.sleep_until(
+            self.clock.now() + dt.timedelta(seconds=timeout_s)))
         try:
-            return await asyncio.wait_for(asyncio.shield(future), timeout_s / self._time_rate())
-        except TimeoutError:
+            await asyncio.wait({future, deadline}, return_when=asyncio.FIRST_COMPLETED)
+            if future.done():
+                return future.result()
             self._event("operator timeout", day=day, plant=cut.plant, timeout_s=timeout_s)
             return None
         finally:
+            deadline.cancel()
             self._corrections.pop(cut.plant, None)
             if not future.done():
                 future.cancel()
-
-    def _time_rate(self) -> float:
-        """Simulated seconds per real second of the clock (1 on the wall clock)."""
-        rate = getattr(self.clock, "rate", 1.0)
-        return rate if isinstance(rate, (int, float)) and rate > 0 else 1.0
 
     def _why_cancelled(self) -> str:
         state = self.machine.state

@@ -165,3 +165,24 @@ async def test_a_calibrated_cameras_images_are_warped_into_the_bed_frame(make_ap
     assert app._sensing.px_per_cm == (2.9, 2.9)
     archived = app.journal.rows("images")[0]
     assert cv2.imread(archived["path"]).shape[:2] == (560, 560)  # the camera's own image kept
+
+
+async def test_an_unanswered_operator_call_times_out_on_the_gardens_clock(
+        make_app, probe: Probe, tmp_path) -> None:
+    import datetime as dt
+
+    app = await make_app(local(31, 12, 5), servo=True,
+                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
+    app.config = app.config.model_copy(update={"perception": app.config.perception.model_copy(
+        update={"servo_failure": "operator", "operator_timeout_s": 600.0})})
+    _blind_onboard(app, tmp_path / "nothing")
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
+    await probe.wait_for("/event", lambda m: m.json()["type"] == "operator needed",
+                         timeout_s=30)
+    app.clock.jump_to(app.clock.now() + dt.timedelta(seconds=601))  # nobody answered
+    done = await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=30)
+    assert done.json()["detail"]["not_cut"] == ["kale_1"]
+    timed_out = await probe.wait_for("/event", lambda m: m.json()["type"] == "operator timeout")
+    assert timed_out.json()["timeout_s"] == 600.0
+    assert app.journal.rows("prunes") == []
