@@ -101,10 +101,11 @@ def test_the_report(short_cycle: DemoRun) -> None:
     summary = write_report(short_cycle)
     out = summary.parent
     text = summary.read_text()
-    for name in ("coverage_diversity.png", "table_ii.md", "prunes.csv", "series.csv",
-                 "overlay_day30.png", "overlay_day40.png"):
+    for name in ("coverage_diversity.png", "prunes.csv", "series.csv", "overlay_day30.png",
+                 "overlay_day40.png"):
         assert (out / name).is_file(), name
-        assert name in text or name.endswith(".csv") or name == "table_ii.md"
+        assert f"({name})" in text, f"the summary does not link {name}"
+    assert (out / "table_ii.md").read_text() in text  # the table is on the page
     assert "| **diversity** |" in text and "Perception against the truth" in text
     with (out / "series.csv").open() as f:
         rows = list(csv.DictReader(f))
