@@ -259,8 +259,9 @@ class TwinSource:
     thread (rendering is heavy)."""
 
     def __init__(self, render: Callable[[], tuple[np.ndarray, np.ndarray | None]], *,
-                 now: Callable[[], dt.datetime] = _utc_now) -> None:
+                 now: Callable[[], dt.datetime] = _utc_now, encode: bool = True) -> None:
         self.render = render
+        self.encode = encode  # a PNG for the archive (on-board views are not archived)
         self.name = "twin"
         self.now = now
         self._closed = False
@@ -271,9 +272,11 @@ class TwinSource:
         image, labels = self.render()
         if image is None or image.ndim != 3 or image.dtype != np.uint8:
             raise CameraError("twin: the renderer gave no 8-bit colour image")
-        ok, encoded = cv2.imencode(".png", image)
-        return Capture(image, self.now(), "twin", encoded.tobytes() if ok else None, ".png",
-                       truth_labels=labels)
+        data = None
+        if self.encode:
+            ok, encoded = cv2.imencode(".png", image)
+            data = encoded.tobytes() if ok else None
+        return Capture(image, self.now(), "twin", data, ".png", truth_labels=labels)
 
     async def capture(self) -> Capture:
         """Render the twin's garden now."""

@@ -137,7 +137,7 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
                         raise CameraError("twin on-board: the gantry position is unknown")
                     return twin.onboard(sim_camera, *head), None
 
-                onboard = TwinSource(onboard_view, now=clock.now)
+                onboard = TwinSource(onboard_view, now=clock.now, encode=False)
             else:
                 onboard = open_camera(perception.onboard_camera, now=clock.now)
         await hardware.start()
