@@ -60,6 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--take-probability", type=float,
                       help="chance that a reached leaf is cut (default: rotary 0.8, "
                            "shears 0.7)")
+    demo.add_argument("--recovery-days", type=int,
+                      help="days a plant that lost a leaf does not grow (default: rotary 10, "
+                           "shears 0)")
     demo.set_defaults(func=_demo)
 
     check = subparsers.add_parser("check-config", help="validate a configuration file")
@@ -116,7 +119,8 @@ def _demo(args: argparse.Namespace) -> int:
                           out=args.out, first_prune_day=args.first_prune_day,
                           prune_every_days=args.prune_every, servo=not args.no_servo,
                           seed=args.seed, reach_cm=args.reach_cm,
-                          take_probability=args.take_probability)
+                          take_probability=args.take_probability,
+                          recovery_days=args.recovery_days)
     t0 = time.perf_counter()
 
     def progress(runs: list) -> None:

@@ -273,7 +273,8 @@ class TwinConfig(_Model):
     cut takes leaves. A leaf whose blade passes within the reach of the tool's tip is taken
     with the probability (else pushed aside). The rotary pruner's blades reach further and
     take more (seed paper VIII: it completes more cuts and damages neighbours); the shears
-    cut cleaner and miss more often."""
+    cut cleaner and miss more often. A plant that lost a leaf to a torn (rotary) cut does
+    not grow for the recovery days after (edge.garden.cuts)."""
 
     rotary_reach_cm: float = Field(DEFAULT_CUT_MODELS["rotary"].reach_cm, gt=0, le=50)
     rotary_take_probability: float = Field(DEFAULT_CUT_MODELS["rotary"].take_probability,
@@ -281,11 +282,15 @@ class TwinConfig(_Model):
     shears_reach_cm: float = Field(DEFAULT_CUT_MODELS["shears"].reach_cm, gt=0, le=50)
     shears_take_probability: float = Field(DEFAULT_CUT_MODELS["shears"].take_probability,
                                            ge=0, le=1)
+    rotary_recovery_days: int = Field(DEFAULT_CUT_MODELS["rotary"].recovery_days, ge=0, le=60)
+    shears_recovery_days: int = Field(DEFAULT_CUT_MODELS["shears"].recovery_days, ge=0, le=60)
 
     def cut_models(self) -> dict[str, CutModel]:
         """The world's cut model of each tool."""
-        return {"rotary": CutModel(self.rotary_reach_cm, self.rotary_take_probability),
-                "shears": CutModel(self.shears_reach_cm, self.shears_take_probability)}
+        return {"rotary": CutModel(self.rotary_reach_cm, self.rotary_take_probability,
+                                   self.rotary_recovery_days),
+                "shears": CutModel(self.shears_reach_cm, self.shears_take_probability,
+                                   self.shears_recovery_days)}
 
 
 class ServiceConfig(_Model):

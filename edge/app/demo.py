@@ -55,6 +55,7 @@ class DemoOptions:
     # the chosen tool's cut in the world (None: TwinConfig's defaults)
     reach_cm: float | None = None
     take_probability: float | None = None
+    recovery_days: int | None = None
 
     def __post_init__(self) -> None:
         if self.tool not in ("rotary", "shears"):
@@ -120,7 +121,8 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
                     "worker_stuck_s": 600.0},
         "twin": {k: v for k, v in (
             (f"{options.tool}_reach_cm", options.reach_cm),
-            (f"{options.tool}_take_probability", options.take_probability)) if v is not None},
+            (f"{options.tool}_take_probability", options.take_probability),
+            (f"{options.tool}_recovery_days", options.recovery_days)) if v is not None},
         "tools": {"depth": {"samples": 1}, "shears": {"settle_s": 0.1}},
     }
     return parse_config(doc, f"demo {name}", env={})

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from edge.errors import UserError
+from edge.garden.cuts import CUT_EFFECTS, cut_effect
 from edge.garden.cycle import CycleResult, run_cycle
 from edge.garden.policy import POLICIES, PruningSchedule, make_policy
 from edge.garden.report import plot_cycles, results_json, table_ii, write_daily_csv
@@ -27,6 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--params", default=DEFAULT_PARAMS,
                    help=f"parameter set ({', '.join(PARAMETER_SETS)}) or a JSON file")
     p.add_argument("--seed", type=int, default=0, help="random seed of the garden")
+    p.add_argument("--cut", default="ideal",
+                   help=f"what a cut does beyond the prune rate ({', '.join(CUT_EFFECTS)}):"
+                        " ideal is AlphaGardenSim's, rotary also stops the plant's growth"
+                        " for 10 days (default ideal)")
     p.add_argument("--first-prune-day", type=int, default=30)
     p.add_argument("--prune-every", type=int, default=5, help="days between pruning sessions")
     p.add_argument("--out", type=Path, help="folder for a CSV per policy and a PNG plot")
@@ -42,10 +47,12 @@ def run_sim(args: argparse.Namespace) -> int:
         raise UserError("--policy needs at least one policy name")
     placement = load_placement(args.placement)
     params = load_parameter_set(args.params)
-    policies = [make_policy(n, params) for n in names]
+    cut = cut_effect(args.cut)
+    policies = [make_policy(n, params, cut) for n in names]
     schedule = PruningSchedule(args.first_prune_day, args.prune_every, max(args.days, 1))
     results: list[CycleResult] = [
-        run_cycle(placement, params, pol, seed=args.seed, days=args.days, schedule=schedule)
+        run_cycle(placement, params, pol, seed=args.seed, days=args.days, schedule=schedule,
+                  cut=cut)
         for pol in policies
     ]
     types = placement.type_names
@@ -62,7 +69,7 @@ def run_sim(args: argparse.Namespace) -> int:
         print(results_json(results))
     else:
         print(f"day {args.days}, placement {placement.name or args.placement},"
-              f" parameters {params.name}, seed {args.seed}")
+              f" parameters {params.name}, seed {args.seed}, {cut.tool} cut")
         print(table_ii(results, types))
         if args.out:
             print(f"wrote {args.out}/daily_*.csv, coverage_diversity.png, results.json",

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.errors import UserError
+from edge.garden.cuts import CUT_EFFECTS, CutEffect
 from edge.garden.metrics import GardenMetrics
 from edge.garden.policy import Policy, PruneDecision, PruningSchedule
 from edge.garden.sim import GardenSimulator
@@ -50,8 +51,10 @@ def run_cycle(
     seed: int = 0,
     days: int = 60,
     schedule: PruningSchedule | None = None,
+    cut: CutEffect | None = None,
 ) -> CycleResult:
-    """Grow `placement` for `days` days, pruning on the schedule's days as `policy` decides.
+    """Grow `placement` for `days` days, pruning on the schedule's days as `policy` decides;
+    `cut` is what each cut does beyond the rate (default: AlphaGardenSim's ideal cut).
 
     The garden (plant parameters, soil, evaporation) depends on `seed` only, so different
     policies with the same seed start from identical gardens.
@@ -59,6 +62,7 @@ def run_cycle(
     if days < 1:
         raise UserError(f"the number of days must be at least 1, got {days}")
     schedule = schedule or PruningSchedule(last_day=max(days, 1))
+    cut = cut or CUT_EFFECTS["ideal"]
     sim = GardenSimulator(placement, params, seed)
     policy_rng = np.random.default_rng([seed, 7919])
     result = CycleResult(policy.name)
@@ -67,7 +71,8 @@ def run_cycle(
         if schedule.is_prune_day(sim.day):
             for decision in policy.decide(sim.state(), sim, policy_rng):
                 before = sim.radius_cm(decision.plant_id)
-                after = sim.prune(decision.plant_id, rate=decision.rate)
+                after = sim.prune(decision.plant_id, rate=decision.rate,
+                                  recovery_days=cut.recovery_days)
                 result.prunes.append(PruneRecord(sim.day, decision, before, after))
             sim.refresh_canopy()
         result.metrics.append(sim.metrics())

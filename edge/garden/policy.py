@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.errors import UserError
+from edge.garden.cuts import CUT_EFFECTS, CutEffect
 from edge.garden.metrics import metrics_from_labels, owner_map
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import GardenState
@@ -93,6 +94,7 @@ class SearchPolicy(Policy):
     rates: Sequence[float] = (0.05, 0.1, 0.16, 0.2, 0.3, 0.4)
     lookahead_days: int = 5
     params: ParameterSet | None = None
+    cut: CutEffect = field(default_factory=lambda: CUT_EFFECTS["ideal"])
 
     def weights(self, day: int) -> tuple[float, float]:
         """(w_diversity, w_coverage): w1 = (day - 20) / 50 clipped to 0..1, w2 = 1 - w1."""
@@ -113,7 +115,7 @@ class SearchPolicy(Policy):
             decisions = select_prunes(state, rate, self.config, np.random.default_rng(seed))
             trial = sim.copy()
             for d in decisions:
-                trial.prune(d.plant_id, rate=d.rate)
+                trial.prune(d.plant_id, rate=d.rate, recovery_days=self.cut.recovery_days)
             trial.run(self.lookahead_days)
             m = trial.metrics()
             score = w_div * m.diversity + w_cov * m.coverage
@@ -166,11 +168,13 @@ def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
 POLICIES = ("none", "analytic", "search")
 
 
-def make_policy(name: str, params: ParameterSet | None = None) -> Policy:
+def make_policy(name: str, params: ParameterSet | None = None,
+                cut: CutEffect | None = None) -> Policy:
+    """A policy by name; `search` looks ahead with `params` and the tool's `cut` effect."""
     if name == "none":
         return Policy()
     if name == "analytic":
         return AnalyticPolicy()
     if name == "search":
-        return SearchPolicy(params=params)
+        return SearchPolicy(params=params, cut=cut or CUT_EFFECTS["ideal"])
     raise UserError(f"unknown policy {name!r} (choose from {', '.join(POLICIES)})")

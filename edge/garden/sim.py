@@ -80,6 +80,8 @@ class GardenSimulator:
         self.height = np.zeros(n)
         self.wilt_factor = np.ones(n)
         self.stress_days = np.zeros(n, dtype=np.int64)
+        # days a cut plant still heals before it grows again (see edge.garden.cuts)
+        self.recovery_days = np.zeros(n, dtype=np.int64)
         self.center = np.array([p.seed_cm for p in plants], dtype=np.float64).reshape(n, 2)
         self.rows = round(placement.bed.height_cm)
         self.cols = round(placement.bed.width_cm)
@@ -268,7 +270,8 @@ class GardenSimulator:
 
     def _grow(self, light: np.ndarray, cells: np.ndarray, taken: np.ndarray) -> None:
         c = self.params.constants
-        growing = self.stage == _GROW
+        growing = (self.stage == _GROW) & (self.recovery_days == 0)
+        self.recovery_days = np.maximum(0, self.recovery_days - 1)
         lit = np.divide(light, cells, out=np.zeros_like(light), where=cells > 0)
         u = np.clip(lit, c.k1, c.k2)
         g = (self.c1 / c.k2) * taken * np.clip(1.0 - self.radius / self.r_max, 0.0, None)
@@ -302,14 +305,18 @@ class GardenSimulator:
     # ----- actions and views -----
 
     def prune(self, plant_id: str, *, rate: float | None = None,
-              radius_cm: float | None = None) -> float:
-        """Cut a plant back by a prune rate (r <- r (1 - rate)) or to a measured radius (cm).
+              radius_cm: float | None = None, recovery_days: int = 0) -> float:
+        """Cut a plant back by a prune rate (r <- r (1 - rate)) or to a measured radius (cm);
+        it then does not grow for `recovery_days` days (a later cut can only lengthen that).
 
         Returns the new radius in cm.
         """
         if (rate is None) == (radius_cm is None):
             raise ValueError("prune needs exactly one of rate or radius_cm")
+        if recovery_days < 0:
+            raise ValueError(f"recovery days must be >= 0, got {recovery_days}")
         i = self._plant_index(plant_id)
+        self.recovery_days[i] = max(int(self.recovery_days[i]), recovery_days)
         if rate is not None:
             if not 0.0 <= rate <= 1.0:
                 raise ValueError(f"prune rate must lie in 0..1, got {rate}")

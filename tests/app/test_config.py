@@ -105,3 +105,8 @@ def test_the_twin_cut_models_come_from_the_configuration() -> None:
                                      out=Path("unused")), "pruned", "right", "analytic")
     assert config.twin.shears_reach_cm == 3.5 and config.twin.shears_take_probability == 0.5
     assert config.twin.rotary_reach_cm == 4.0
+    models = config.twin.cut_models()
+    assert models["rotary"].recovery_days == 10 and models["shears"].recovery_days == 0
+    healing = half_config(DemoOptions(tool="shears", recovery_days=3, out=Path("unused")),
+                          "pruned", "right", "analytic")
+    assert healing.twin.cut_models()["shears"].recovery_days == 3

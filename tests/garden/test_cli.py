@@ -27,9 +27,21 @@ def test_json(capsys):
     assert all(p["day"] == 30 for p in doc["analytic"]["prunes"])
 
 
+def test_the_cut_effect_is_chosen_and_named(capsys):
+    args = ["sim", "--days", "45", "--policy", "analytic", "--json"]
+    results = {}
+    for cut in ("ideal", "rotary"):
+        assert main([*args, "--cut", cut]) == 0
+        results[cut] = json.loads(capsys.readouterr().out)["analytic"]["daily"][-1]
+    assert results["rotary"]["coverage"] < results["ideal"]["coverage"]
+    assert main(["sim", "--days", "31", "--cut", "shears"]) == 0
+    assert "shears cut" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
+        (["--cut", "blade"], "unknown cut 'blade' (choose from ideal, rotary, shears)"),
         (["--placement", "missing.json"], "cannot read placement file missing.json"),
         (["--policy", "magic"], "unknown policy 'magic'"),
         (["--days", "-3"], "--days must be a positive number of days"),

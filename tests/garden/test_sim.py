@@ -86,6 +86,27 @@ def test_prune_by_rate_and_to_radius(params):
         sim.prune("nobody", rate=0.1)
 
 
+def test_a_healing_cut_stops_growth_for_its_recovery_days(params):
+    placement = Placement(Bed(60, 60), (Plant("k", "kale", (30, 30)),))
+    healing, clean = (GardenSimulator(placement, params, seed=1, ample_water=True)
+                      for _ in range(2))
+    for sim in (healing, clean):
+        sim.run(20)
+    assert healing.radius_cm("k") == clean.radius_cm("k") > 0
+    healing.prune("k", rate=0.2, recovery_days=4)
+    clean.prune("k", rate=0.2)
+    cut_radius = healing.radius_cm("k")
+    for _ in range(4):
+        healing.step()
+        clean.step()
+        assert healing.radius_cm("k") == pytest.approx(cut_radius)
+    assert clean.radius_cm("k") > cut_radius
+    healing.step()
+    assert healing.radius_cm("k") > cut_radius  # healed: it grows again
+    with pytest.raises(ValueError, match="recovery days"):
+        healing.prune("k", rate=0.1, recovery_days=-1)
+
+
 def test_wilting_then_death(params):
     placement = Placement(Bed(40, 40), (Plant("k", "kale", (20, 20)),))
     state = GardenState(80, placement, {"k": Disk((20, 20), 20)}, {"k": Stage.WILTING})

@@ -74,6 +74,23 @@ def test_the_rotary_pruner_takes_more_than_the_shears() -> None:
     assert taken["rotary"] > taken["shears"] > 0
 
 
+def test_a_torn_rotary_cut_stops_the_plant_growing_until_it_heals() -> None:
+    models = {"rotary": CutModel(4.0, 1.0, recovery_days=3),
+              "shears": CutModel(2.0, 1.0, recovery_days=0)}
+    radii = {}
+    for tool in ("rotary", "shears"):
+        world = grown(day=30, watering="protocol", cut_models=models)
+        point = outer_leaf(world, "kale_1")
+        world.cut(tool, point, world.canopy_height_cm(point) - 5.0)
+        cut = world.truth().disks["kale_1"].radius_cm
+        world.advance_to(33)
+        radii[tool] = (cut, world.truth().disks["kale_1"].radius_cm)
+    assert radii["rotary"][1] == pytest.approx(radii["rotary"][0])
+    assert radii["shears"][1] > radii["shears"][0]
+    with pytest.raises(ValueError, match="recovery must be 0-60 days"):
+        CutModel(4.0, 0.8, recovery_days=-2)
+
+
 def test_plants_grow_on_the_water_the_nozzle_gives() -> None:
     dry, wet = grown(25), grown(25)
     for day in range(26, 36):
