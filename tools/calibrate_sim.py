@@ -22,6 +22,7 @@ from pathlib import Path
 from edge.garden.calibration import (
     TABLE_II_1L,
     TABLE_II_1L_TOTALS,
+    LossWeights,
     apply,
     comparison_table,
     evaluate,
@@ -29,16 +30,20 @@ from edge.garden.calibration import (
     free_parameters,
     protocol_scenarios,
 )
+from edge.garden.cuts import cut_effect
 from edge.garden.policy import AnalyticPolicy
 from edge.garden.types import DATA, load_parameter_set, parameter_set_json
 
 
 def validate(params_name: str, scenarios: int, seed: int) -> str:
+    """The side-by-side table on held-out cycles: no pruning, and the analytic policy with
+    the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut."""
     params = load_parameter_set(params_name)
     held_out = protocol_scenarios(scenarios, seed=seed)
     none = evaluate(params, held_out)
-    analytic = evaluate(params, held_out, AnalyticPolicy())
-    return comparison_table(none, analytic)
+    pruned = {f"analytic {c}": evaluate(params, held_out, AnalyticPolicy(), cut=cut_effect(c))
+              for c in ("rotary", "ideal")}
+    return comparison_table(none, pruned)
 
 
 def main() -> int:
@@ -53,6 +58,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--totals-weight", type=float, default=0.5,
                     help="weight of the diversity and coverage errors against the per-type sum")
+    ap.add_argument("--type-margin", type=float, default=0.0,
+                    help="per-type error (v_i) that costs nothing in the loss")
+    ap.add_argument("--totals-margin", type=float, default=0.0,
+                    help="diversity and coverage error that costs nothing in the loss")
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
     ap.add_argument("--validation-scenarios", type=int, default=6)
@@ -68,9 +77,10 @@ def main() -> int:
                   f" step {sigma:.3f}, {time.perf_counter() - t0:5.0f} s", file=sys.stderr,
                   flush=True)
 
+        weights = LossWeights(args.totals_weight, args.type_margin, args.totals_margin)
         result = fit(base, start, scenarios, args.generations, seed=args.seed,
                      workers=args.workers, popsize=args.popsize, sigma0=args.sigma,
-                     progress=progress, totals_weight=args.totals_weight)
+                     progress=progress, weights=weights)
         space = free_parameters(base)
         fitted = apply(base, space, result.values)
         achieved = evaluate(fitted, scenarios)
@@ -93,6 +103,8 @@ def main() -> int:
             "seed": args.seed,
             "loss": round(result.loss, 6),
             "totals_weight": args.totals_weight,
+            "type_margin": args.type_margin,
+            "totals_margin": args.totals_margin,
             "loss_history": [round(v, 6) for v in result.history],
             "target_1L": {**TABLE_II_1L, **TABLE_II_1L_TOTALS},
             "achieved": {**{k: round(v, 4) for k, v in achieved.normalised.items()},
@@ -103,6 +115,9 @@ def main() -> int:
                                 for p, v in zip(space, result.values, strict=True)],
             "fitted_on": dt.date.today().isoformat(),
             "seconds": round(time.perf_counter() - t0, 1),
+            # the chain of fits this one continues, oldest first, then this one
+            "runs": [*(start.fit or {}).get("runs", []),
+                     " ".join(["calibrate_sim.py", *sys.argv[1:]])],
         }
         final = final.model_copy(update={"fit": fit_doc})
         args.out.write_text(parameter_set_json(final))

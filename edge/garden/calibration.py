@@ -11,12 +11,13 @@ validation, on seeds and placements the fit did not see.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from edge.garden.cuts import CutEffect
 from edge.garden.cycle import CycleResult, run_cycle
 from edge.garden.placement import random_placement
 from edge.garden.policy import Policy, PruningSchedule
@@ -148,25 +149,47 @@ def summarise(results: Sequence[CycleResult], placements: Sequence[Placement]) -
 
 
 def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
-             policy: Policy | None = None, days: int = 60) -> CycleSummary:
+             policy: Policy | None = None, days: int = 60,
+             cut: CutEffect | None = None) -> CycleSummary:
+    """Day-`days` metrics averaged over the scenarios, pruning from day 30 every 5 days."""
     policy = policy or Policy()
     results = [run_cycle(pl, params, policy, seed=s, days=days,
-                         schedule=PruningSchedule(30, 5, days)) for pl, s in scenarios]
+                         schedule=PruningSchedule(30, 5, days), cut=cut) for pl, s in scenarios]
     return summarise(results, [pl for pl, _ in scenarios])
 
 
-def loss_1l(summary: CycleSummary, totals_weight: float = 0.5) -> float:
-    """Squared error against Table II 1L: per-type v_i, plus the totals times `totals_weight`."""
-    per_type = sum((summary.normalised[n] - v) ** 2 for n, v in TABLE_II_1L.items())
-    totals = ((summary.coverage - TABLE_II_1L_TOTALS["coverage"]) ** 2
-              + (summary.diversity - TABLE_II_1L_TOTALS["diversity"]) ** 2)
+def loss_1l(summary: CycleSummary, totals_weight: float = 0.5, type_margin: float = 0.0,
+            totals_margin: float = 0.0) -> float:
+    """Squared error against Table II 1L: per-type v_i, plus the totals times `totals_weight`.
+
+    An error smaller than its margin (`type_margin` for v_i, `totals_margin` for diversity and
+    coverage) costs nothing, and a larger one only its excess: the fit may use the slack of
+    the issue's tolerances (0.03, 0.03 and 0.05) instead of trading one type against another.
+    """
+    def excess(error: float, margin: float) -> float:
+        return max(0.0, abs(error) - margin) ** 2
+
+    per_type = sum(excess(summary.normalised[n] - v, type_margin)
+                   for n, v in TABLE_II_1L.items())
+    totals = (excess(summary.coverage - TABLE_II_1L_TOTALS["coverage"], totals_margin)
+              + excess(summary.diversity - TABLE_II_1L_TOTALS["diversity"], totals_margin))
     return per_type + totals_weight * totals
 
 
+@dataclass(frozen=True)
+class LossWeights:
+    """How `loss_1l` weighs the fit (see there)."""
+
+    totals_weight: float = 0.5
+    type_margin: float = 0.0
+    totals_margin: float = 0.0
+
+
 def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
-                           list[tuple[Placement, int]], float]) -> float:
-    base, space, values, scenarios, totals_weight = args
-    return loss_1l(evaluate(apply(base, space, values), scenarios), totals_weight)
+                           list[tuple[Placement, int]], LossWeights]) -> float:
+    base, space, values, scenarios, w = args
+    return loss_1l(evaluate(apply(base, space, values), scenarios), w.totals_weight,
+                   w.type_margin, w.totals_margin)
 
 
 @dataclass
@@ -247,7 +270,7 @@ def fit(
     popsize: int | None = None,
     sigma0: float = 0.15,
     progress: Callable[[int, float, float], None] | None = None,
-    totals_weight: float = 0.5,
+    weights: LossWeights | None = None,
 ) -> FitResult:
     """Minimise the 1L loss from `start`'s values; `base` supplies everything not fitted."""
     space = free_parameters(base)
@@ -260,7 +283,7 @@ def fit(
 
     def batch(xs: list[np.ndarray]) -> list[float]:
         jobs = [(base, space, [p.to_value(u) for p, u in zip(space, x, strict=True)], scen,
-                 totals_weight) for x in xs]
+                 weights or LossWeights()) for x in xs]
         return list(pool.map(_objective, jobs)) if pool else [_objective(j) for j in jobs]
 
     try:
@@ -274,26 +297,33 @@ def fit(
                      evals, history)
 
 
-def comparison_table(no_prune: CycleSummary, analytic: CycleSummary) -> str:
-    """Per type: paper 1L / simulated no-prune, paper 1R / simulated analytic; then totals."""
-    head = (f"{'plant type':<15}{'paper 1L':>10}{'sim none':>10}{'paper 1R':>10}"
-            f"{'sim analytic':>14}")
+def comparison_table(no_prune: CycleSummary, pruned: Mapping[str, CycleSummary]) -> str:
+    """Per type: paper 1L / simulated no-prune, paper 1R / each simulated pruned cycle (one
+    column per entry of `pruned`, named by its key); then totals, prunes and chosen types."""
+    names = list(pruned)
+    widths = [max(10, len(n) + 2) for n in names]
+    head = f"{'plant type':<15}{'paper 1L':>10}{'sim none':>10}{'paper 1R':>10}" + "".join(
+        f"{n:>{w}}" for n, w in zip(names, widths, strict=True))
     lines = [head, "-" * len(head)]
+
+    def row(label: str, l1: str, none: str, r1: str, values: list[str]) -> str:
+        return f"{label:<15}{l1:>10}{none:>10}{r1:>10}" + "".join(
+            f"{v:>{w}}" for v, w in zip(values, widths, strict=True))
+
     for n in plant_catalog().names:
-        lines.append(f"{n:<15}{TABLE_II_1L[n]:>10.3f}{no_prune.normalised[n]:>10.3f}"
-                     f"{TABLE_II_1R[n]:>10.3f}{analytic.normalised[n]:>14.3f}")
+        lines.append(row(n, f"{TABLE_II_1L[n]:.3f}", f"{no_prune.normalised[n]:.3f}",
+                         f"{TABLE_II_1R[n]:.3f}",
+                         [f"{s.normalised[n]:.3f}" for s in pruned.values()]))
     lines.append("-" * len(head))
-    lines.append(f"{'DIVERSITY':<15}{TABLE_II_1L_TOTALS['diversity']:>10.3f}"
-                 f"{no_prune.diversity:>10.3f}{TABLE_II_1R_TOTALS['diversity']:>10.3f}"
-                 f"{analytic.diversity:>14.3f}")
-    lines.append(f"{'COVERAGE':<15}{TABLE_II_1L_TOTALS['coverage']:>10.3f}"
-                 f"{no_prune.coverage:>10.3f}{TABLE_II_1R_TOTALS['coverage']:>10.3f}"
-                 f"{analytic.coverage:>14.3f}")
-    lines.append(f"{'prunes':<15}{'':>10}{'':>10}{TABLE_II_1R_TOTALS['prunes']:>10d}"
-                 f"{analytic.prunes:>14.1f}")
-    lines.append(f"{'sessions':<15}{'':>10}{'':>10}{TABLE_II_1R_TOTALS['sessions']:>10d}"
-                 f"{analytic.sessions:>14.1f}")
-    chosen = ", ".join(f"{t} {c:.1f}" for t, c in
-                       sorted(analytic.chosen_types.items(), key=lambda kv: -kv[1]))
-    lines.append(f"prunes per type (sim analytic, mean per cycle): {chosen or 'none'}")
+    for key in ("diversity", "coverage"):
+        lines.append(row(key.upper(), f"{TABLE_II_1L_TOTALS[key]:.3f}",
+                         f"{getattr(no_prune, key):.3f}", f"{TABLE_II_1R_TOTALS[key]:.3f}",
+                         [f"{getattr(s, key):.3f}" for s in pruned.values()]))
+    for key in ("prunes", "sessions"):
+        lines.append(row(key, "", "", f"{TABLE_II_1R_TOTALS[key]:d}",
+                         [f"{getattr(s, key):.1f}" for s in pruned.values()]))
+    for name, s in pruned.items():
+        chosen = ", ".join(f"{t} {c:.1f}" for t, c in
+                           sorted(s.chosen_types.items(), key=lambda kv: -kv[1]))
+        lines.append(f"prunes per type ({name}, mean per cycle): {chosen or 'none'}")
     return "\n".join(lines)

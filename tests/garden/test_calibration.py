@@ -58,6 +58,38 @@ def test_loss_is_zero_at_the_target():
     assert loss_1l(off) == pytest.approx(0.01)
 
 
+def test_errors_inside_the_margins_cost_nothing():
+    from edge.garden.calibration import CycleSummary
+
+    near = CycleSummary({**TABLE_II_1L, "kale": TABLE_II_1L["kale"] + 0.01}, 0.850, 0.932,
+                        0, 0, {})
+    assert loss_1l(near, type_margin=0.015, totals_margin=0.01) == 0.0
+    assert loss_1l(near) > 0
+    far = CycleSummary({**TABLE_II_1L, "kale": TABLE_II_1L["kale"] - 0.035}, 0.836, 0.924,
+                       0, 0, {})
+    assert loss_1l(far, totals_weight=2, type_margin=0.015, totals_margin=0.01) == \
+        pytest.approx(0.02**2 + 2 * 0.01**2)
+
+
+def test_the_rotary_cut_prunes_the_garden_harder_than_the_ideal_cut():
+    from edge.garden.calibration import comparison_table, evaluate
+    from edge.garden.cuts import cut_effect
+    from edge.garden.policy import AnalyticPolicy
+
+    params = load_parameter_set("calibrated")
+    held_out = protocol_scenarios(3, seed=1000)
+    none = evaluate(params, held_out)
+    pruned = {f"analytic {c}": evaluate(params, held_out, AnalyticPolicy(), cut=cut_effect(c))
+              for c in ("rotary", "ideal")}
+    rotary, ideal = pruned["analytic rotary"], pruned["analytic ideal"]
+    assert rotary.diversity > ideal.diversity > none.diversity
+    assert rotary.coverage < ideal.coverage < none.coverage
+    assert rotary.prunes > 0 and rotary.sessions > 0
+    table = comparison_table(none, pruned)
+    assert "analytic rotary" in table.splitlines()[0] and "analytic ideal" in table
+    assert "prunes per type (analytic rotary" in table
+
+
 def test_shipped_calibrated_set_records_its_fit():
     params = load_parameter_set("calibrated")
     assert params.fit is not None and params.fit["method"].startswith("separable CMA-ES")
