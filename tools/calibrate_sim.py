@@ -22,6 +22,7 @@ from pathlib import Path
 from edge.garden.calibration import (
     TABLE_II_1L,
     TABLE_II_1L_TOTALS,
+    TABLE_II_1R_TOTALS,
     LossWeights,
     apply,
     comparison_table,
@@ -30,7 +31,7 @@ from edge.garden.calibration import (
     free_parameters,
     protocol_scenarios,
 )
-from edge.garden.cuts import cut_effect
+from edge.garden.cuts import CutEffect, cut_effect
 from edge.garden.policy import AnalyticPolicy
 from edge.garden.types import DATA, load_parameter_set, parameter_set_json
 
@@ -46,7 +47,33 @@ def validate(params_name: str, scenarios: int, seed: int) -> str:
     return comparison_table(none, pruned)
 
 
-def main() -> int:
+def recovery_sweep(params_name: str, scenarios: int, seed: int, days: list[int]) -> str:
+    """Day-60 diversity and coverage of the analytic policy on held-out cycles for rotary
+    cuts with each number of recovery days: how much the 1R comparison rests on that one
+    value."""
+    params = load_parameter_set(params_name)
+    held_out = protocol_scenarios(scenarios, seed=seed)
+    lines = [f"{'recovery days':>13}{'diversity':>11}{'coverage':>10}{'prunes':>8}"
+             f"   (paper 1R: {TABLE_II_1R_TOTALS['diversity']:.3f}"
+             f" / {TABLE_II_1R_TOTALS['coverage']:.3f}, {TABLE_II_1R_TOTALS['prunes']})"]
+    for d in days:
+        s = evaluate(params, held_out, AnalyticPolicy(), cut=CutEffect("rotary", d))
+        lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}")
+    return "\n".join(lines)
+
+
+def day_list(text: str) -> list[int]:
+    try:
+        days = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of days: {text!r}") from None
+    if not days or min(days) < 0:
+        raise argparse.ArgumentTypeError(f"need one or more days >= 0, got {text!r}")
+    return days
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--base", default="research", help="parameter set supplying fixed values")
     ap.add_argument("--start", default="research", help="parameter set to start the search from")
@@ -65,7 +92,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
     ap.add_argument("--validation-scenarios", type=int, default=6)
-    args = ap.parse_args()
+    ap.add_argument("--recovery-sweep", type=day_list, metavar="DAYS",
+                    help="also run the rotary protocol with these recovery days (e.g. 0,5,10,15)")
+    args = ap.parse_args(argv)
 
     if not args.validate_only:
         base, start = load_parameter_set(args.base), load_parameter_set(args.start)
@@ -133,6 +162,10 @@ def main() -> int:
           f" ({args.validation_scenarios} cycles each):")
     name = str(args.out) if not args.validate_only or args.out.exists() else "calibrated"
     print(validate(name, args.validation_scenarios, seed=1000 + args.seed))
+    if args.recovery_sweep:
+        print("\nrotary protocol by recovery days (same held-out cycles):")
+        print(recovery_sweep(name, args.validation_scenarios, 1000 + args.seed,
+                             args.recovery_sweep))
     return 0
 
 

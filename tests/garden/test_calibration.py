@@ -95,3 +95,16 @@ def test_shipped_calibrated_set_records_its_fit():
     assert params.fit is not None and params.fit["method"].startswith("separable CMA-ES")
     assert "Table II" in params.provenance
     assert set(params.fit["achieved"]) >= set(TABLE_II_1L)
+
+
+def test_the_tool_prints_the_validation_and_the_recovery_sweep(capsys):
+    from tools.calibrate_sim import main
+
+    assert main(["--validate-only", "--validation-scenarios", "2",
+                 "--recovery-sweep", "0,10"]) == 0
+    out = capsys.readouterr().out
+    assert "analytic rotary" in out and "DIVERSITY" in out
+    sweep = out.split("by recovery days")[1].splitlines()
+    rows = [line.split() for line in sweep if line.strip()[:2].strip().isdigit()]
+    assert [r[0] for r in rows] == ["0", "10"]
+    assert float(rows[1][2]) < float(rows[0][2])  # longer healing, less canopy
