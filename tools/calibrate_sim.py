@@ -23,6 +23,7 @@ from edge.garden.calibration import (
     TABLE_II_1L,
     TABLE_II_1L_TOTALS,
     TABLE_II_1R_TOTALS,
+    CycleSummary,
     LossWeights,
     apply,
     comparison_table,
@@ -36,15 +37,23 @@ from edge.garden.policy import AnalyticPolicy
 from edge.garden.types import DATA, load_parameter_set, parameter_set_json
 
 
-def validate(params_name: str, scenarios: int, seed: int) -> str:
+def validate(params_name: str, scenarios: int, seed: int) -> tuple[str, dict[str, CycleSummary]]:
     """The side-by-side table on held-out cycles: no pruning, and the analytic policy with
-    the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut."""
+    the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut; and the
+    summaries by name."""
     params = load_parameter_set(params_name)
     held_out = protocol_scenarios(scenarios, seed=seed)
     none = evaluate(params, held_out)
     pruned = {f"analytic {c}": evaluate(params, held_out, AnalyticPolicy(), cut=cut_effect(c))
               for c in ("rotary", "ideal")}
-    return comparison_table(none, pruned)
+    return comparison_table(none, pruned), {"none": none, **pruned}
+
+
+def summary_doc(summary: CycleSummary) -> dict[str, object]:
+    """A summary as the data file records it (rounded)."""
+    return {"diversity": round(summary.diversity, 4), "coverage": round(summary.coverage, 4),
+            "prunes": round(summary.prunes, 1),
+            "normalised": {k: round(v, 4) for k, v in summary.normalised.items()}}
 
 
 def recovery_sweep(params_name: str, scenarios: int, seed: int, days: list[int]) -> str:
@@ -92,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
     ap.add_argument("--validation-scenarios", type=int, default=6)
+    ap.add_argument("--validation-seed", type=int, default=1000,
+                    help="first seed of the held-out cycles (the fit's are --seed onwards)")
     ap.add_argument("--recovery-sweep", type=day_list, metavar="DAYS",
                     help="also run the rotary protocol with these recovery days (e.g. 0,5,10,15)")
     args = ap.parse_args(argv)
@@ -161,10 +172,18 @@ def main(argv: list[str] | None = None) -> int:
     print("\nvalidation on held-out seeds and placements"
           f" ({args.validation_scenarios} cycles each):")
     name = str(args.out) if not args.validate_only or args.out.exists() else "calibrated"
-    print(validate(name, args.validation_scenarios, seed=1000 + args.seed))
+    table, summaries = validate(name, args.validation_scenarios, args.validation_seed)
+    print(table)
+    if not args.validate_only:
+        # the held-out figures go into the fit's provenance
+        fitted = load_parameter_set(name)
+        fit_doc = {**(fitted.fit or {}), "validation_held_out": {
+            "cycles": args.validation_scenarios, "first_seed": args.validation_seed,
+            **{k: summary_doc(v) for k, v in summaries.items()}}}
+        args.out.write_text(parameter_set_json(fitted.model_copy(update={"fit": fit_doc})))
     if args.recovery_sweep:
         print("\nrotary protocol by recovery days (same held-out cycles):")
-        print(recovery_sweep(name, args.validation_scenarios, 1000 + args.seed,
+        print(recovery_sweep(name, args.validation_scenarios, args.validation_seed,
                              args.recovery_sweep))
     return 0
 
