@@ -60,6 +60,7 @@ from edge.app.machine import AppState, Machine
 from edge.app.mqtt import MqttBridge
 from edge.app.planner import PlannedPrune, Sensing, plan_one, plan_session
 from edge.app.schedule import GardenSchedule, Occurrence
+from edge.garden.cuts import cut_effect
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 from edge.perception.prunepoints import PrunePointModel
@@ -713,7 +714,8 @@ class GardenApp:
                 planned = await self.worker.run(
                     "planning", functools.partial(
                         plan_session, state, self.config.garden.policy, self.params, day,
-                        history=history, sensing=self._sensing, model=self.prune_model))
+                        history=history, sensing=self._sensing, model=self.prune_model,
+                        cut=cut_effect(tool)))
             stamp = self.clock.now().strftime("%H%M%S") if manual else None
             name = f"{action}@{stamp}" if stamp else action
             for cut in planned:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edge.garden.cuts import CutEffect
 from edge.garden.policy import make_policy
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
@@ -104,10 +105,12 @@ def prune_point(state: GardenState, plant_id: str, rate: float) -> tuple[float, 
 def plan_session(state: GardenState, policy_name: str, params: ParameterSet,
                  seed: int = 0, *, history: list[GardenState] | None = None,
                  sensing: Sensing | None = None,
-                 model: PrunePointModel | None = None) -> list[PlannedPrune]:
+                 model: PrunePointModel | None = None,
+                 cut: CutEffect | None = None) -> list[PlannedPrune]:
     """The session's cuts: the policy's decisions with a point each (heavy: the `search`
-    policy runs the simulator, the heatmap model runs ONNX; call it in the worker)."""
-    policy = make_policy(policy_name, params)
+    policy runs the simulator with the tool's `cut` effect, the heatmap model runs ONNX;
+    call it in the worker)."""
+    policy = make_policy(policy_name, params, cut)
     decisions = policy.decide(state, None, np.random.default_rng([seed, state.day]))
     planned = (plan_one(state, d.plant_id, d.rate, d.reason, history=history,
                         sensing=sensing, model=model) for d in decisions)

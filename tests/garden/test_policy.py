@@ -58,3 +58,20 @@ def test_pruning_raises_diversity_and_costs_coverage_over_a_cycle():
     assert pruned.prunes and {r.day for r in pruned.prunes} <= {30, 35, 40, 45, 50, 55}
     assert pruned.final.coverage < free.final.coverage
     assert pruned.final.diversity > free.final.diversity
+
+
+def test_search_looks_ahead_with_the_tools_cut():
+    from edge.app.planner import plan_session
+    from edge.garden.cuts import cut_effect
+
+    params = load_parameter_set("research")
+    state = _dominated_state()
+    assert make_policy("search", params, cut_effect("rotary")).cut.recovery_days == 10
+    assert make_policy("search", params).cut.recovery_days == 0
+    reasons = {}
+    for tool in ("ideal", "rotary"):
+        planned = plan_session(state, "search", params, seed=1, cut=cut_effect(tool))
+        assert [p.plant for p in planned] == ["big"]
+        reasons[tool] = planned[0].reason.split("scored ")[1].split(";")[0]
+    # a healing plant does not regrow in the look-ahead: the same rate scores differently
+    assert reasons["ideal"] != reasons["rotary"]
