@@ -14,6 +14,7 @@ the named parameter set `calibrated` with the fit's provenance.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import sys
 import time
@@ -32,7 +33,7 @@ from edge.garden.calibration import (
     free_parameters,
     protocol_scenarios,
 )
-from edge.garden.cuts import CutEffect, cut_effect
+from edge.garden.cuts import cut_effect
 from edge.garden.policy import AnalyticPolicy
 from edge.garden.types import DATA, load_parameter_set, parameter_set_json
 
@@ -58,15 +59,16 @@ def summary_doc(summary: CycleSummary) -> dict[str, object]:
 
 def recovery_sweep(params_name: str, scenarios: int, seed: int, days: list[int]) -> str:
     """Day-60 diversity and coverage of the analytic policy on held-out cycles for rotary
-    cuts with each number of recovery days: how much the 1R comparison rests on that one
-    value."""
+    cuts (reach and neighbour damage as packaged) with each number of recovery days: how
+    much the 1R comparison rests on that one value."""
     params = load_parameter_set(params_name)
     held_out = protocol_scenarios(scenarios, seed=seed)
     lines = [f"{'recovery days':>13}{'diversity':>11}{'coverage':>10}{'prunes':>8}"
              f"   (paper 1R: {TABLE_II_1R_TOTALS['diversity']:.3f}"
              f" / {TABLE_II_1R_TOTALS['coverage']:.3f}, {TABLE_II_1R_TOTALS['prunes']})"]
     for d in days:
-        s = evaluate(params, held_out, AnalyticPolicy(), cut=CutEffect("rotary", d))
+        cut = dataclasses.replace(cut_effect("rotary"), recovery_days=d)
+        s = evaluate(params, held_out, AnalyticPolicy(), cut=cut)
         lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}")
     return "\n".join(lines)
 
@@ -98,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="per-type error (v_i) that costs nothing in the loss")
     ap.add_argument("--totals-margin", type=float, default=0.0,
                     help="diversity and coverage error that costs nothing in the loss")
+    ap.add_argument("--type-limit", type=float, default=None,
+                    help="per-type error beyond which the loss rises 100 times as steeply")
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
     ap.add_argument("--validation-scenarios", type=int, default=6)
@@ -117,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
                   f" step {sigma:.3f}, {time.perf_counter() - t0:5.0f} s", file=sys.stderr,
                   flush=True)
 
-        weights = LossWeights(args.totals_weight, args.type_margin, args.totals_margin)
+        weights = LossWeights(args.totals_weight, args.type_margin, args.totals_margin,
+                              args.type_limit)
         result = fit(base, start, scenarios, args.generations, seed=args.seed,
                      workers=args.workers, popsize=args.popsize, sigma0=args.sigma,
                      progress=progress, weights=weights)
@@ -145,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             "totals_weight": args.totals_weight,
             "type_margin": args.type_margin,
             "totals_margin": args.totals_margin,
+            "type_limit": args.type_limit,
             "loss_history": [round(v, 6) for v in result.history],
             "target_1L": {**TABLE_II_1L, **TABLE_II_1L_TOTALS},
             "achieved": {**{k: round(v, 4) for k, v in achieved.normalised.items()},

@@ -40,7 +40,7 @@ import numpy as np
 from drivers.sim.appearance import GardenAppearance
 from drivers.sim.camera import OnboardCamera, render_onboard
 from drivers.sim.render import OverheadFrame, render_overhead
-from edge.garden.cuts import CUT_EFFECTS, LEAF_REGROW_DAYS
+from edge.garden.cuts import CUT_EFFECTS, LEAF_REGROW_DAYS, ROTARY_REACH_CM
 from edge.garden.metrics import GardenMetrics, metrics_from_labels
 from edge.garden.sim import GardenSimulator, Irrigation
 from edge.garden.state import GardenState, Placement
@@ -69,7 +69,7 @@ class CutModel:
 
 
 DEFAULT_CUT_MODELS: Mapping[str, CutModel] = {
-    "rotary": CutModel(reach_cm=4.0, take_probability=0.8,
+    "rotary": CutModel(reach_cm=ROTARY_REACH_CM, take_probability=0.8,
                        recovery_days=CUT_EFFECTS["rotary"].recovery_days),
     "shears": CutModel(reach_cm=2.0, take_probability=0.7,
                        recovery_days=CUT_EFFECTS["shears"].recovery_days),

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.garden.cuts import CutEffect
+from edge.garden.cuts import MIN_RADIUS_CM, CutEffect, prune_point
 from edge.garden.policy import make_policy
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
@@ -29,8 +29,6 @@ from edge.perception.prunepoints import (
     select_prune_point,
 )
 
-EDGE_MARGIN_CM = 1.0
-MIN_RADIUS_CM = 1.0
 BASELINE_CROP_PX = 96
 
 
@@ -71,35 +69,6 @@ class PlannedPrune:
                    float(doc["radius_cm"]),  # type: ignore[arg-type]
                    (float(point[0]), float(point[1])), float(doc["rate"]),  # type: ignore[arg-type]
                    str(doc["reason"]))
-
-
-def prune_point(state: GardenState, plant_id: str, rate: float) -> tuple[float, float] | None:
-    """The cut point of `plant_id` (see the module docstring); None if it is too small."""
-    disk = state.disks[plant_id]
-    if disk.radius_cm < MIN_RADIUS_CM:
-        return None
-    cx, cy = disk.center_cm
-    best, overlap = None, 0.0
-    for other, d in state.disks.items():
-        if other == plant_id or not state.stages[other].visible:
-            continue
-        gap = math.dist(disk.center_cm, d.center_cm)
-        depth = disk.radius_cm + d.radius_cm - gap
-        if gap > 1e-6 and depth > overlap:
-            best, overlap = d.center_cm, depth
-    bed = state.placement.bed
-    target = best or (bed.width_cm / 2, bed.height_cm / 2)
-    dx, dy = target[0] - cx, target[1] - cy
-    norm = math.hypot(dx, dy)
-    if norm < 1e-6:
-        dx, dy, norm = 1.0, 0.0, 1.0
-    reach = disk.radius_cm * (1.0 - rate)
-    reach = max(reach, MIN_RADIUS_CM / 2)
-    x = float(np.clip(cx + dx / norm * reach, EDGE_MARGIN_CM, bed.width_cm - EDGE_MARGIN_CM))
-    y = float(np.clip(cy + dy / norm * reach, EDGE_MARGIN_CM, bed.height_cm - EDGE_MARGIN_CM))
-    if math.dist((x, y), (cx, cy)) < 0.1:
-        return None
-    return x, y
 
 
 def plan_session(state: GardenState, policy_name: str, params: ParameterSet,

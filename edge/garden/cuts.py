@@ -1,41 +1,68 @@
-"""What a pruning tool's cut does to a plant in the simulator, beyond the prune rate.
+"""What a pruning tool's cut does in the simulator, beyond the policy's prune rate.
 
-The seed paper (section VII, VIII) saw the rotary pruner tear its cuts, damage the cut leaf
-and leave it vulnerable (both turnips of cycle 1R neared wilting by day 60), where the
-shears cut cleanly and no plant of cycles 2L / 2R showed over-pruning. A cut's effect is
-therefore the policy's prune rate (r <- r (1 - rate)) and, for a tearing tool, days during
-which the plant does not grow while the cut heals. The rotary's 10 days are the twin's leaf
-regrowth time (`LEAF_REGROW_DAYS`): a torn leaf is regrown before the plant spreads again.
+The seed paper (sections VII, VIII) saw the rotary pruner tear its cuts: it damaged the
+target leaf and the leaves of surrounding plants and left them vulnerable (both turnips of
+cycle 1R neared wilting by day 60), where the shears cut cleanly and no plant of cycles
+2L / 2R showed over-pruning. A cut in the simulator therefore does three things:
+- the chosen plant loses the policy's rate of its radius (r <- r (1 - rate));
+- a tool with a `reach_cm` also takes `neighbour_rate` of the radius from every other plant
+  whose disk comes within that reach of the cut point and that stands above the tool's tip
+  (lowered `tip_below_canopy_cm` under the canopy there, the paper's d + 5 cm);
+- a tearing tool stops every plant it cut from growing for `recovery_days` while it heals.
+
+The cut point is the planner's geometric one (`prune_point`). The rotary's numbers are the
+twin's: its blades reach 4 cm (`drivers.sim.world`), a neighbour they reach loses 0.07 of
+its radius (`tools/measure_rotary_cut.py`), and the 10 healing days are the twin's leaf
+regrowth time (`LEAF_REGROW_DAYS`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from edge.errors import UserError
+from edge.garden.state import GardenState
+
+if TYPE_CHECKING:
+    from edge.garden.sim import GardenSimulator
+
+EDGE_MARGIN_CM = 1.0  # cut points stay this far inside the bed
+MIN_RADIUS_CM = 1.0  # a smaller plant has nothing to cut
+LEAF_REGROW_DAYS = 10  # the twin: a new leaf grows where one was cut, this many days later
 
 
 @dataclass(frozen=True)
 class CutEffect:
-    """A tool's cut in the simulator: the plant does not grow for `recovery_days` days after."""
+    """A tool's cut in the simulator (see the module docstring); lengths in cm."""
 
     tool: str
     recovery_days: int = 0
+    reach_cm: float = 0.0
+    neighbour_rate: float = 0.0
+    tip_below_canopy_cm: float = 5.0
 
     def __post_init__(self) -> None:
         if self.recovery_days < 0:
             raise UserError(f"recovery days of the {self.tool} cut must be >= 0,"
                             f" got {self.recovery_days}")
+        if not (0 <= self.reach_cm <= 50 and 0 <= self.neighbour_rate <= 1):
+            raise UserError(f"the {self.tool} cut needs a reach of 0-50 cm and a neighbour"
+                            f" rate of 0-1, got {self.reach_cm} and {self.neighbour_rate}")
 
 
-LEAF_REGROW_DAYS = 10  # the twin: a new leaf grows where one was cut, this many days later
+ROTARY_REACH_CM = 4.0
+ROTARY_NEIGHBOUR_RATE = 0.07
 ROTARY_RECOVERY_DAYS = LEAF_REGROW_DAYS
 
 CUT_EFFECTS: dict[str, CutEffect] = {
-    # AlphaGardenSim's cut: the radius shrinks by the rate and nothing else happens
-    "ideal": CutEffect("ideal", 0),
-    "rotary": CutEffect("rotary", ROTARY_RECOVERY_DAYS),
-    "shears": CutEffect("shears", 0),
+    # AlphaGardenSim's cut: the chosen plant's radius shrinks by the rate, nothing else
+    "ideal": CutEffect("ideal"),
+    "rotary": CutEffect("rotary", ROTARY_RECOVERY_DAYS, ROTARY_REACH_CM, ROTARY_NEIGHBOUR_RATE),
+    "shears": CutEffect("shears"),
 }
 
 
@@ -45,3 +72,74 @@ def cut_effect(name: str) -> CutEffect:
         return CUT_EFFECTS[name]
     except KeyError:
         raise UserError(f"unknown cut {name!r} (choose from {', '.join(CUT_EFFECTS)})") from None
+
+
+def prune_point(state: GardenState, plant_id: str, rate: float) -> tuple[float, float] | None:
+    """Where to cut `plant_id` back by `rate` (bed cm), or None if it is too small.
+
+    The point lies on the line from the plant's centre towards its most overlapping
+    neighbour (the leaves that crowd it out), at `(1 - rate)` of the radius, so a cut there
+    takes back the fraction `rate` of the radius on the crowded side; a plant with no
+    neighbour in reach is cut towards the bed's centre. Points stay 1 cm inside the bed.
+    """
+    disk = state.disks[plant_id]
+    if disk.radius_cm < MIN_RADIUS_CM:
+        return None
+    cx, cy = disk.center_cm
+    best, overlap = None, 0.0
+    for other, d in state.disks.items():
+        if other == plant_id or not state.stages[other].visible:
+            continue
+        gap = math.dist(disk.center_cm, d.center_cm)
+        depth = disk.radius_cm + d.radius_cm - gap
+        if gap > 1e-6 and depth > overlap:
+            best, overlap = d.center_cm, depth
+    bed = state.placement.bed
+    target = best or (bed.width_cm / 2, bed.height_cm / 2)
+    dx, dy = target[0] - cx, target[1] - cy
+    norm = math.hypot(dx, dy)
+    if norm < 1e-6:
+        dx, dy, norm = 1.0, 0.0, 1.0
+    reach = disk.radius_cm * (1.0 - rate)
+    reach = max(reach, MIN_RADIUS_CM / 2)
+    x = float(np.clip(cx + dx / norm * reach, EDGE_MARGIN_CM, bed.width_cm - EDGE_MARGIN_CM))
+    y = float(np.clip(cy + dy / norm * reach, EDGE_MARGIN_CM, bed.height_cm - EDGE_MARGIN_CM))
+    if math.dist((x, y), (cx, cy)) < 0.1:
+        return None
+    return x, y
+
+
+def neighbours_hit(state: GardenState, plant_id: str, point_cm: tuple[float, float],
+                   effect: CutEffect) -> list[str]:
+    """The other plants a cut of `plant_id` at `point_cm` also takes leaves from."""
+    if effect.reach_cm <= 0 or effect.neighbour_rate <= 0:
+        return []
+    covering = [pid for pid, d in state.disks.items()
+                if state.stages[pid].visible and math.dist(d.center_cm, point_cm) <= d.radius_cm]
+    canopy_cm = max((state.height_cm(pid) for pid in covering), default=0.0)
+    tip_cm = max(0.0, canopy_cm - effect.tip_below_canopy_cm)
+    return [pid for pid, d in state.disks.items()
+            if pid != plant_id and state.stages[pid].visible and d.radius_cm > 0
+            and state.height_cm(pid) > tip_cm
+            and math.dist(d.center_cm, point_cm) <= d.radius_cm + effect.reach_cm]
+
+
+@dataclass(frozen=True)
+class CutOutcome:
+    """What one cut did: the chosen plant's radius before and after (cm), the others hit."""
+
+    radius_before_cm: float
+    radius_after_cm: float
+    neighbours_hit: tuple[str, ...]
+
+
+def cut_plant(sim: GardenSimulator, plant_id: str, rate: float, effect: CutEffect) -> CutOutcome:
+    """Cut `plant_id` back by `rate` in `sim` with the tool's effect (module docstring)."""
+    state = sim.state()
+    point = prune_point(state, plant_id, rate) if effect.reach_cm > 0 else None
+    hit = neighbours_hit(state, plant_id, point, effect) if point else []
+    before = sim.radius_cm(plant_id)
+    after = sim.prune(plant_id, rate=rate, recovery_days=effect.recovery_days)
+    for neighbour in hit:
+        sim.prune(neighbour, rate=effect.neighbour_rate, recovery_days=effect.recovery_days)
+    return CutOutcome(before, after, tuple(hit))

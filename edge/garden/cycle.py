@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.errors import UserError
-from edge.garden.cuts import CUT_EFFECTS, CutEffect
+from edge.garden.cuts import CUT_EFFECTS, CutEffect, cut_plant
 from edge.garden.metrics import GardenMetrics
 from edge.garden.policy import Policy, PruneDecision, PruningSchedule
 from edge.garden.sim import GardenSimulator
@@ -17,12 +17,14 @@ from edge.garden.types import ParameterSet
 
 @dataclass(frozen=True)
 class PruneRecord:
-    """A prune the policy decided on a day and the radius (cm) before and after it."""
+    """A prune the policy decided on a day, the chosen plant's radius (cm) before and after
+    it, and the neighbours the tool also cut."""
 
     day: int
     decision: PruneDecision
     radius_before_cm: float
     radius_after_cm: float
+    neighbours_hit: tuple[str, ...] = ()
 
 
 @dataclass
@@ -70,10 +72,9 @@ def run_cycle(
         sim.step()
         if schedule.is_prune_day(sim.day):
             for decision in policy.decide(sim.state(), sim, policy_rng):
-                before = sim.radius_cm(decision.plant_id)
-                after = sim.prune(decision.plant_id, rate=decision.rate,
-                                  recovery_days=cut.recovery_days)
-                result.prunes.append(PruneRecord(sim.day, decision, before, after))
+                done = cut_plant(sim, decision.plant_id, decision.rate, cut)
+                result.prunes.append(PruneRecord(sim.day, decision, done.radius_before_cm,
+                                                 done.radius_after_cm, done.neighbours_hit))
             sim.refresh_canopy()
         result.metrics.append(sim.metrics())
     result.final_state = sim.state()

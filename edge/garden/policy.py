@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.errors import UserError
-from edge.garden.cuts import CUT_EFFECTS, CutEffect
+from edge.garden.cuts import CUT_EFFECTS, CutEffect, cut_plant
 from edge.garden.metrics import metrics_from_labels, owner_map
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import GardenState
@@ -115,7 +115,7 @@ class SearchPolicy(Policy):
             decisions = select_prunes(state, rate, self.config, np.random.default_rng(seed))
             trial = sim.copy()
             for d in decisions:
-                trial.prune(d.plant_id, rate=d.rate, recovery_days=self.cut.recovery_days)
+                cut_plant(trial, d.plant_id, d.rate, self.cut)
             trial.run(self.lookahead_days)
             m = trial.metrics()
             score = w_div * m.diversity + w_cov * m.coverage

@@ -54,7 +54,8 @@ def results_json(results: Sequence[CycleResult]) -> str:
                       for d, m in enumerate(r.metrics, start=1)],
             "prunes": [{"day": p.day, "plant": p.decision.plant_id, "rate": p.decision.rate,
                         "radius_before_cm": p.radius_before_cm,
-                        "radius_after_cm": p.radius_after_cm, "reason": p.decision.reason}
+                        "radius_after_cm": p.radius_after_cm,
+                        "neighbours_hit": list(p.neighbours_hit), "reason": p.decision.reason}
                        for p in r.prunes],
         }
         for r in results
