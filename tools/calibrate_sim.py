@@ -73,6 +73,12 @@ def recovery_sweep(params_name: str, scenarios: int, seed: int, days: list[int])
     return "\n".join(lines)
 
 
+def portable(arg: str) -> str:
+    """A command-line argument as the data file records it: a path by its file name only,
+    so no machine's folders end up in the repository."""
+    return Path(arg).name if "/" in arg or "\\" in arg else arg
+
+
 def day_list(text: str) -> list[int]:
     try:
         days = [int(v) for v in text.split(",") if v.strip()]
@@ -163,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             "seconds": round(time.perf_counter() - t0, 1),
             # the chain of fits this one continues, oldest first, then this one
             "runs": [*(start.fit or {}).get("runs", []),
-                     " ".join(["calibrate_sim.py", *sys.argv[1:]])],
+                     " ".join(["calibrate_sim.py", *map(portable, argv or sys.argv[1:])])],
         }
         final = final.model_copy(update={"fit": fit_doc})
         args.out.write_text(parameter_set_json(final))

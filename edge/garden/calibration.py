@@ -159,18 +159,22 @@ def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
 
 
 def loss_1l(summary: CycleSummary, totals_weight: float = 0.5, type_margin: float = 0.0,
-            totals_margin: float = 0.0) -> float:
+            totals_margin: float = 0.0, type_limit: float | None = None) -> float:
     """Squared error against Table II 1L: per-type v_i, plus the totals times `totals_weight`.
 
     An error smaller than its margin (`type_margin` for v_i, `totals_margin` for diversity and
     coverage) costs nothing, and a larger one only its excess: the fit may use the slack of
     the issue's tolerances (0.03, 0.03 and 0.05) instead of trading one type against another.
+    A per-type error beyond `type_limit` costs 100 times its excess squared on top, a wall
+    that keeps every type inside the tolerance while the totals use the slack.
     """
     def excess(error: float, margin: float) -> float:
         return max(0.0, abs(error) - margin) ** 2
 
-    per_type = sum(excess(summary.normalised[n] - v, type_margin)
-                   for n, v in TABLE_II_1L.items())
+    errors = [summary.normalised[n] - v for n, v in TABLE_II_1L.items()]
+    per_type = sum(excess(e, type_margin) for e in errors)
+    if type_limit is not None:
+        per_type += 100.0 * sum(excess(e, type_limit) for e in errors)
     totals = (excess(summary.coverage - TABLE_II_1L_TOTALS["coverage"], totals_margin)
               + excess(summary.diversity - TABLE_II_1L_TOTALS["diversity"], totals_margin))
     return per_type + totals_weight * totals
@@ -183,13 +187,14 @@ class LossWeights:
     totals_weight: float = 0.5
     type_margin: float = 0.0
     totals_margin: float = 0.0
+    type_limit: float | None = None
 
 
 def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
                            list[tuple[Placement, int]], LossWeights]) -> float:
     base, space, values, scenarios, w = args
     return loss_1l(evaluate(apply(base, space, values), scenarios), w.totals_weight,
-                   w.type_margin, w.totals_margin)
+                   w.type_margin, w.totals_margin, w.type_limit)
 
 
 @dataclass

@@ -82,7 +82,7 @@ def test_the_rotary_cut_prunes_the_garden_harder_than_the_ideal_cut():
     pruned = {f"analytic {c}": evaluate(params, held_out, AnalyticPolicy(), cut=cut_effect(c))
               for c in ("rotary", "ideal")}
     rotary, ideal = pruned["analytic rotary"], pruned["analytic ideal"]
-    assert rotary.diversity > ideal.diversity > none.diversity
+    assert rotary.diversity > max(ideal.diversity, none.diversity) + 0.03
     assert rotary.coverage < ideal.coverage < none.coverage
     assert rotary.prunes > 0 and rotary.sessions > 0
     table = comparison_table(none, pruned)
@@ -95,6 +95,25 @@ def test_shipped_calibrated_set_records_its_fit():
     assert params.fit is not None and params.fit["method"].startswith("separable CMA-ES")
     assert "Table II" in params.provenance
     assert set(params.fit["achieved"]) >= set(TABLE_II_1L)
+
+
+def test_shipped_calibrated_set_meets_the_1l_targets_as_the_code_runs_now():
+    from edge.garden.calibration import TABLE_II_1L_TOTALS, evaluate
+
+    params = load_parameter_set("calibrated")
+    fit = params.fit
+    assert fit is not None
+    # the fit's own cycles, regrown by today's simulator: the recorded figures still hold
+    scenarios = protocol_scenarios(len(fit["scenarios"]), seed=fit["seed"])
+    assert [{"placement": p.name, "seed": s} for p, s in scenarios] == fit["scenarios"]
+    achieved = evaluate(params, scenarios)
+    for name, target in TABLE_II_1L.items():
+        assert achieved.normalised[name] == pytest.approx(fit["achieved"][name], abs=1e-3)
+        assert abs(achieved.normalised[name] - target) <= 0.03, name
+    assert abs(achieved.diversity - TABLE_II_1L_TOTALS["diversity"]) <= 0.03
+    assert abs(achieved.coverage - TABLE_II_1L_TOTALS["coverage"]) <= 0.05
+    held_out = fit["validation_held_out"]
+    assert held_out["first_seed"] >= 1000 and {"none", "analytic rotary"} <= set(held_out)
 
 
 def test_the_tool_prints_the_validation_and_the_recovery_sweep(capsys):
