@@ -116,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recovery-sweep", type=day_list, metavar="DAYS",
                     help="also run the rotary protocol with these recovery days (e.g. 0,5,10,15)")
     args = ap.parse_args(argv)
+    if min(args.type_margin, args.totals_margin) < 0 or args.totals_weight < 0:
+        ap.error("--type-margin, --totals-margin and --totals-weight must be >= 0")
+    if args.type_limit is not None and args.type_limit <= args.type_margin:
+        ap.error(f"--type-limit ({args.type_limit}) must exceed --type-margin"
+                 f" ({args.type_margin})")
 
     if not args.validate_only:
         base, start = load_parameter_set(args.base), load_parameter_set(args.start)

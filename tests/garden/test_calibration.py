@@ -127,3 +127,16 @@ def test_the_tool_prints_the_validation_and_the_recovery_sweep(capsys):
     rows = [line.split() for line in sweep if line.strip()[:2].strip().isdigit()]
     assert [r[0] for r in rows] == ["0", "10"]
     assert float(rows[1][2]) < float(rows[0][2])  # longer healing, less canopy
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--type-margin", "-0.1"], "must be >= 0"),
+    (["--type-margin", "0.02", "--type-limit", "0.01"], "--type-limit (0.01) must exceed"),
+    (["--recovery-sweep", "5,x"], "not a comma-separated list of days"),
+])
+def test_the_tool_refuses_bad_options_with_the_reason(args, message, capsys):
+    from tools.calibrate_sim import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--validate-only", *args])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
