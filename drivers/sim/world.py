@@ -15,7 +15,9 @@ water the nozzle gives them, and lose the leaves a tool reaches.
   lands beside the plant it was meant for misses it, or hurts the neighbour there. Each
   plant that lost leaves is cut back in the simulator to the disk of the canopy it keeps:
   r' = r * sqrt(1 - removed blade area / drawn blade area). A new leaf grows in the place
-  of a cut one `regrow_days` (10) later; the simulator regrows the radius meanwhile.
+  of a cut one `regrow_days` (10) later; the simulator regrows the radius meanwhile,
+  except after a torn cut: a plant that lost a leaf to the rotary pruner does not grow for
+  the cut model's `recovery_days` (10; the shears' 0), as in `edge.garden.cuts`.
 - The tools' difference (seed paper section VIII, Table I): the rotary pruner's spinning
   blades reach 4 cm around the tip and take a reached leaf 80 % of the time (it completes
   more cuts, and takes neighbouring leaves too); the shears' jaws reach 2 cm and take a
@@ -40,7 +42,7 @@ import numpy as np
 from drivers.sim.appearance import GardenAppearance
 from drivers.sim.camera import OnboardCamera, render_onboard
 from drivers.sim.render import OverheadFrame, render_overhead
-from edge.garden.cuts import CUT_EFFECTS, LEAF_REGROW_DAYS, ROTARY_REACH_CM
+from edge.garden.cuts import CUT_EFFECTS, LEAF_REGROW_DAYS, ROTARY_REACH_CM, plants_in_reach
 from edge.garden.metrics import GardenMetrics, metrics_from_labels
 from edge.garden.sim import GardenSimulator, Irrigation
 from edge.garden.state import GardenState, Placement
@@ -216,8 +218,7 @@ class GardenWorld:
         with self._lock:
             dose = WorldDose(self.sim.day + 1, (x, y), float(dose_ml))
             self.doses.append(dose)
-            bed = self.placement.bed
-            if 0 <= x <= bed.width_cm and 0 <= y <= bed.height_cm and dose_ml > 0:
+            if self.placement.bed.contains(x, y) and dose_ml > 0:
                 self._pending.append(Irrigation(x, y, float(dose_ml)))
             return dose
 
@@ -231,14 +232,7 @@ class GardenWorld:
     def canopy_height_cm(self, point_cm: tuple[float, float]) -> float:
         """Height of the tallest visible plant over `point_cm` (0: soil), cm."""
         with self._lock:
-            state = self.sim.state()
-            tallest = 0.0
-            for p in state.plants:
-                disk = state.disks[p.id]
-                if state.stages[p.id].visible and disk.radius_cm > 0 and \
-                        math.dist(disk.center_cm, point_cm) <= disk.radius_cm:
-                    tallest = max(tallest, state.height_cm(p.id))
-            return tallest
+            return self.sim.state().canopy_height_cm(point_cm)
 
     def cut(self, tool: str, point_cm: tuple[float, float], tip_height_cm: float) -> WorldCut:
         """A tool's tip went down to `tip_height_cm` above the soil at `point_cm` (bed cm)
@@ -249,15 +243,11 @@ class GardenWorld:
         point = (float(point_cm[0]), float(point_cm[1]))
         with self._lock:
             state = self.sim.state()
-            canopy = self.canopy_height_cm(point)
+            canopy = state.canopy_height_cm(point)
             touched: list[PlantCut] = []
-            for p in state.plants:
-                disk = state.disks[p.id]
-                if not state.stages[p.id].visible or disk.radius_cm <= 0 or \
-                        state.height_cm(p.id) <= tip_height_cm or \
-                        math.dist(disk.center_cm, point) > disk.radius_cm + model.reach_cm:
-                    continue
-                leaves = self.appearance.drawn_leaves(state, p.id)
+            for pid in plants_in_reach(state, point, model.reach_cm, tip_height_cm):
+                disk = state.disks[pid]
+                leaves = self.appearance.drawn_leaves(state, pid)
                 reached = [leaf for leaf in leaves
                            if _distance_to_blade_cm(leaf.blades, point) <= model.reach_cm]
                 if not reached:
@@ -269,11 +259,11 @@ class GardenWorld:
                     total = sum(_blade_area_cm2(leaf.blades) for leaf in leaves)
                     lost = sum(_blade_area_cm2(leaf.blades) for leaf in taken)
                     kept = max(0.0, 1.0 - lost / total) if total > 0 else 1.0
-                    self.appearance.remove(state, p.id, point, model.reach_cm,
+                    self.appearance.remove(state, pid, point, model.reach_cm,
                                            [leaf.leaf_id for leaf in taken])
-                    after = self.sim.prune(p.id, radius_cm=before * math.sqrt(kept),
+                    after = self.sim.prune(pid, radius_cm=before * math.sqrt(kept),
                                            recovery_days=model.recovery_days)
-                touched.append(PlantCut(p.id, tuple(leaf.leaf_id for leaf in reached),
+                touched.append(PlantCut(pid, tuple(leaf.leaf_id for leaf in reached),
                                         tuple(leaf.leaf_id for leaf in taken), before, after))
             if any(t.taken for t in touched):
                 self.sim.refresh_canopy()

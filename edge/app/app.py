@@ -395,7 +395,7 @@ class GardenApp:
         if command.point_cm is not None:
             bed = self.placement.bed
             x, y = command.point_cm
-            if not (0 <= x <= bed.width_cm and 0 <= y <= bed.height_cm):
+            if not bed.contains(x, y):
                 self._reply(name, reply(name, "error", cid,
                                         f"point_cm ({x:g}, {y:g}) is outside the bed"
                                         f" (0-{bed.width_cm:g} x 0-{bed.height_cm:g} cm)"))

@@ -109,19 +109,25 @@ def prune_point(state: GardenState, plant_id: str, rate: float) -> tuple[float, 
     return x, y
 
 
+def plants_in_reach(state: GardenState, point_cm: tuple[float, float], reach_cm: float,
+                    tip_height_cm: float) -> list[str]:
+    """The visible plants a tool tip at `point_cm`, `tip_height_cm` above the soil, can
+    touch: taller than the tip, with a disk that comes within `reach_cm` of the point. The
+    twin's world (`drivers.sim.world`) cuts the leaves of these; the simulator their disks."""
+    return [pid for pid, d in state.disks.items()
+            if state.stages[pid].visible and d.radius_cm > 0
+            and state.height_cm(pid) > tip_height_cm
+            and math.dist(d.center_cm, point_cm) <= d.radius_cm + reach_cm]
+
+
 def neighbours_hit(state: GardenState, plant_id: str, point_cm: tuple[float, float],
                    effect: CutEffect) -> list[str]:
     """The other plants a cut of `plant_id` at `point_cm` also takes leaves from."""
     if effect.reach_cm <= 0 or effect.neighbour_rate <= 0:
         return []
-    covering = [pid for pid, d in state.disks.items()
-                if state.stages[pid].visible and math.dist(d.center_cm, point_cm) <= d.radius_cm]
-    canopy_cm = max((state.height_cm(pid) for pid in covering), default=0.0)
-    tip_cm = max(0.0, canopy_cm - effect.tip_below_canopy_cm)
-    return [pid for pid, d in state.disks.items()
-            if pid != plant_id and state.stages[pid].visible and d.radius_cm > 0
-            and state.height_cm(pid) > tip_cm
-            and math.dist(d.center_cm, point_cm) <= d.radius_cm + effect.reach_cm]
+    tip_cm = max(0.0, state.canopy_height_cm(point_cm) - effect.tip_below_canopy_cm)
+    return [pid for pid in plants_in_reach(state, point_cm, effect.reach_cm, tip_cm)
+            if pid != plant_id]
 
 
 @dataclass(frozen=True)

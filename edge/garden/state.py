@@ -227,6 +227,12 @@ class GardenState:
         h = self.heights_cm.get(plant_id)
         return float(h) if h is not None else 0.43 * self.disks[plant_id].radius_cm
 
+    def canopy_height_cm(self, point_cm: tuple[float, float]) -> float:
+        """Height of the tallest visible plant whose disk covers `point_cm` (0: soil), cm."""
+        return max((self.height_cm(pid) for pid, d in self.disks.items()
+                    if self.stages[pid].visible and d.radius_cm > 0
+                    and d.contains(*point_cm)), default=0.0)
+
     def with_disks(self, disks: Mapping[str, Disk], day: int | None = None) -> GardenState:
         return GardenState(
             self.day if day is None else day, self.placement, {**self.disks, **disks},

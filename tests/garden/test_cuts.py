@@ -11,6 +11,7 @@ from edge.garden.cuts import (
     cut_effect,
     cut_plant,
     neighbours_hit,
+    plants_in_reach,
     prune_point,
 )
 from edge.garden.sim import GardenSimulator
@@ -90,3 +91,13 @@ def test_the_twin_measurement_tool_reports_the_neighbour_rate(capsys):
     assert "rotary cuts in 1 gardens" in out and "neighbours hit" in out
     rate = float(out.rsplit("mean radius lost in the twin ", 1)[1].split()[0])
     assert 0 < rate < 0.5
+
+
+def test_the_canopy_height_is_the_tallest_disk_over_the_point():
+    state = _state()
+    assert state.canopy_height_cm((47.0, 30.0)) == 20  # "big" over "near"
+    assert state.canopy_height_cm((55.0, 30.0)) == 18  # "near" alone
+    assert state.canopy_height_cm((5.0, 95.0)) == 0.0  # soil
+    # reach counts from the disk's edge; the tip rules out lower plants
+    assert sorted(plants_in_reach(state, (47.0, 30.0), 4.0, 0.0)) == ["big", "near"]
+    assert plants_in_reach(state, (47.0, 30.0), 4.0, 19.0) == ["big"]
