@@ -35,14 +35,14 @@ from edge.garden.calibration import (
 )
 from edge.garden.cuts import cut_effect
 from edge.garden.policy import AnalyticPolicy
-from edge.garden.types import DATA, load_parameter_set, parameter_set_json
+from edge.garden.types import DATA, ParameterSet, load_parameter_set, parameter_set_json
 
 
-def validate(params_name: str, scenarios: int, seed: int) -> tuple[str, dict[str, CycleSummary]]:
+def validate(params: ParameterSet, scenarios: int, seed: int
+             ) -> tuple[str, dict[str, CycleSummary]]:
     """The side-by-side table on held-out cycles: no pruning, and the analytic policy with
     the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut; and the
     summaries by name."""
-    params = load_parameter_set(params_name)
     held_out = protocol_scenarios(scenarios, seed=seed)
     none = evaluate(params, held_out)
     pruned = {f"analytic {c}": evaluate(params, held_out, AnalyticPolicy(), cut=cut_effect(c))
@@ -57,11 +57,10 @@ def summary_doc(summary: CycleSummary) -> dict[str, object]:
             "normalised": {k: round(v, 4) for k, v in summary.normalised.items()}}
 
 
-def recovery_sweep(params_name: str, scenarios: int, seed: int, days: list[int]) -> str:
+def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[int]) -> str:
     """Day-60 diversity and coverage of the analytic policy on held-out cycles for rotary
     cuts (reach and neighbour damage as packaged) with each number of recovery days: how
     much the 1R comparison rests on that one value."""
-    params = load_parameter_set(params_name)
     held_out = protocol_scenarios(scenarios, seed=seed)
     lines = [f"{'recovery days':>13}{'diversity':>11}{'coverage':>10}{'prunes':>8}"
              f"   (paper 1R: {TABLE_II_1R_TOTALS['diversity']:.3f}"
@@ -110,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="per-type error beyond which the loss rises 100 times as steeply")
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
+    ap.add_argument("--record", action="store_true",
+                    help="with --validate-only: write the validation into --out's"
+                         " fit.validation_held_out (a fit always does)")
     ap.add_argument("--validation-scenarios", type=int, default=6)
     ap.add_argument("--validation-seed", type=int, default=1000,
                     help="first seed of the held-out cycles (the fit's are --seed onwards)")
@@ -176,8 +178,8 @@ def main(argv: list[str] | None = None) -> int:
             "runs": [*(start.fit or {}).get("runs", []),
                      " ".join(["calibrate_sim.py", *map(portable, argv or sys.argv[1:])])],
         }
-        final = final.model_copy(update={"fit": fit_doc})
-        args.out.write_text(parameter_set_json(final))
+        params = final.model_copy(update={"fit": fit_doc})
+        args.out.write_text(parameter_set_json(params))  # kept even if the validation fails
         print(f"wrote {args.out} (loss {result.loss:.5f} after {result.evaluations} evaluations)")
         print(f"{'type':<15}{'target v_i':>11}{'fit v_i':>9}{'error':>8}")
         for n, v in TABLE_II_1L.items():
@@ -185,22 +187,24 @@ def main(argv: list[str] | None = None) -> int:
                   f"{achieved.normalised[n] - v:>+8.3f}")
         print(f"{'diversity':<15}{0.856:>11.3f}{achieved.diversity:>9.3f}")
         print(f"{'coverage':<15}{0.924:>11.3f}{achieved.coverage:>9.3f}")
+    else:
+        params = load_parameter_set(str(args.out) if args.out.exists() else "calibrated")
 
     print("\nvalidation on held-out seeds and placements"
           f" ({args.validation_scenarios} cycles each):")
-    name = str(args.out) if not args.validate_only or args.out.exists() else "calibrated"
-    table, summaries = validate(name, args.validation_scenarios, args.validation_seed)
+    table, summaries = validate(params, args.validation_scenarios, args.validation_seed)
     print(table)
-    if not args.validate_only:
+    if not args.validate_only or args.record:
         # the held-out figures go into the fit's provenance
-        fitted = load_parameter_set(name)
-        fit_doc = {**(fitted.fit or {}), "validation_held_out": {
-            "cycles": args.validation_scenarios, "first_seed": args.validation_seed,
-            **{k: summary_doc(v) for k, v in summaries.items()}}}
-        args.out.write_text(parameter_set_json(fitted.model_copy(update={"fit": fit_doc})))
+        record = {"cycles": args.validation_scenarios, "first_seed": args.validation_seed,
+                  **{k: summary_doc(v) for k, v in summaries.items()}}
+        params = params.model_copy(
+            update={"fit": {**(params.fit or {}), "validation_held_out": record}})
+        args.out.write_text(parameter_set_json(params))
+        print(f"recorded the validation in {args.out}")
     if args.recovery_sweep:
         print("\nrotary protocol by recovery days (same held-out cycles):")
-        print(recovery_sweep(name, args.validation_scenarios, args.validation_seed,
+        print(recovery_sweep(params, args.validation_scenarios, args.validation_seed,
                              args.recovery_sweep))
     return 0
 

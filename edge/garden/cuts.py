@@ -11,7 +11,7 @@ cycle 1R neared wilting by day 60), where the shears cut cleanly and no plant of
 - a tearing tool stops every plant it cut from growing for `recovery_days` while it heals.
 
 The cut point is the planner's geometric one (`prune_point`). The rotary's numbers are the
-twin's: its blades reach 4 cm (`drivers.sim.world`), a neighbour they reach loses 0.07 of
+twin's: its blades reach 4 cm (`drivers.sim.world`), a neighbour they reach loses 0.08 of
 its radius (`tools/measure_rotary_cut.py`), and the 10 healing days are the twin's leaf
 regrowth time (`LEAF_REGROW_DAYS`).
 """
@@ -55,7 +55,7 @@ class CutEffect:
 
 
 ROTARY_REACH_CM = 4.0
-ROTARY_NEIGHBOUR_RATE = 0.07
+ROTARY_NEIGHBOUR_RATE = 0.08
 ROTARY_RECOVERY_DAYS = LEAF_REGROW_DAYS
 
 CUT_EFFECTS: dict[str, CutEffect] = {

@@ -116,11 +116,17 @@ def test_shipped_calibrated_set_meets_the_1l_targets_as_the_code_runs_now():
     assert held_out["first_seed"] >= 1000 and {"none", "analytic rotary"} <= set(held_out)
 
 
-def test_the_tool_prints_the_validation_and_the_recovery_sweep(capsys):
+def test_the_tool_prints_the_validation_and_the_recovery_sweep(capsys, tmp_path):
+    from edge.garden.types import DATA
     from tools.calibrate_sim import main
 
-    assert main(["--validate-only", "--validation-scenarios", "2",
-                 "--recovery-sweep", "0,10"]) == 0
+    copy = tmp_path / "params.json"
+    copy.write_text((DATA / "params_calibrated.json").read_text())
+    assert main(["--validate-only", "--record", "--out", str(copy), "--validation-scenarios",
+                 "2", "--validation-seed", "3000", "--recovery-sweep", "0,10"]) == 0
+    recorded = load_parameter_set(str(copy)).fit["validation_held_out"]
+    assert recorded["cycles"] == 2 and recorded["first_seed"] == 3000
+    assert 0 < recorded["analytic rotary"]["coverage"] < recorded["none"]["coverage"]
     out = capsys.readouterr().out
     assert "analytic rotary" in out and "DIVERSITY" in out
     sweep = out.split("by recovery days")[1].splitlines()

@@ -65,7 +65,7 @@ def test_cut_plant_prunes_the_plant_and_its_neighbours_and_they_heal():
     rotary = cut_plant(sims["rotary"], "b", 0.15, cut_effect("rotary"))
     assert ideal.neighbours_hit == () and rotary.neighbours_hit == ("a",)
     assert rotary.radius_after_cm == pytest.approx(0.85 * before["b"])
-    assert sims["rotary"].radius_cm("a") == pytest.approx(0.93 * before["a"])
+    assert sims["rotary"].radius_cm("a") == pytest.approx(0.92 * before["a"])
     assert sims["ideal"].radius_cm("a") == pytest.approx(before["a"])
     for sim in sims.values():
         sim.run(3)
