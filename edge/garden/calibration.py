@@ -158,31 +158,17 @@ def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
     return summarise(results, [pl for pl, _ in scenarios])
 
 
-def loss_1l(summary: CycleSummary, totals_weight: float = 0.5, type_margin: float = 0.0,
-            totals_margin: float = 0.0, type_limit: float | None = None) -> float:
-    """Squared error against Table II 1L: per-type v_i, plus the totals times `totals_weight`.
+@dataclass(frozen=True)
+class LossWeights:
+    """How `loss_1l` weighs the fit.
 
     An error smaller than its margin (`type_margin` for v_i, `totals_margin` for diversity and
     coverage) costs nothing, and a larger one only its excess: the fit may use the slack of
     the issue's tolerances (0.03, 0.03 and 0.05) instead of trading one type against another.
     A per-type error beyond `type_limit` costs 100 times its excess squared on top, a wall
-    that keeps every type inside the tolerance while the totals use the slack.
+    that keeps every type inside the tolerance while the totals use the slack. The totals
+    count `totals_weight` times the per-type sum.
     """
-    def excess(error: float, margin: float) -> float:
-        return max(0.0, abs(error) - margin) ** 2
-
-    errors = [summary.normalised[n] - v for n, v in TABLE_II_1L.items()]
-    per_type = sum(excess(e, type_margin) for e in errors)
-    if type_limit is not None:
-        per_type += 100.0 * sum(excess(e, type_limit) for e in errors)
-    totals = (excess(summary.coverage - TABLE_II_1L_TOTALS["coverage"], totals_margin)
-              + excess(summary.diversity - TABLE_II_1L_TOTALS["diversity"], totals_margin))
-    return per_type + totals_weight * totals
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    """How `loss_1l` weighs the fit (see there)."""
 
     totals_weight: float = 0.5
     type_margin: float = 0.0
@@ -190,11 +176,26 @@ class LossWeights:
     type_limit: float | None = None
 
 
+def loss_1l(summary: CycleSummary, weights: LossWeights | None = None) -> float:
+    """Squared error against Table II 1L: per-type v_i, plus the weighted totals."""
+    w = weights or LossWeights()
+
+    def excess(error: float, margin: float) -> float:
+        return max(0.0, abs(error) - margin) ** 2
+
+    errors = [summary.normalised[n] - v for n, v in TABLE_II_1L.items()]
+    per_type = sum(excess(e, w.type_margin) for e in errors)
+    if w.type_limit is not None:
+        per_type += 100.0 * sum(excess(e, w.type_limit) for e in errors)
+    totals = (excess(summary.coverage - TABLE_II_1L_TOTALS["coverage"], w.totals_margin)
+              + excess(summary.diversity - TABLE_II_1L_TOTALS["diversity"], w.totals_margin))
+    return per_type + w.totals_weight * totals
+
+
 def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
                            list[tuple[Placement, int]], LossWeights]) -> float:
-    base, space, values, scenarios, w = args
-    return loss_1l(evaluate(apply(base, space, values), scenarios), w.totals_weight,
-                   w.type_margin, w.totals_margin, w.type_limit)
+    base, space, values, scenarios, weights = args
+    return loss_1l(evaluate(apply(base, space, values), scenarios), weights)
 
 
 @dataclass

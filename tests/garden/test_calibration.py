@@ -7,6 +7,7 @@ import pytest
 
 from edge.garden.calibration import (
     TABLE_II_1L,
+    LossWeights,
     apply,
     current_values,
     free_parameters,
@@ -63,11 +64,11 @@ def test_errors_inside_the_margins_cost_nothing():
 
     near = CycleSummary({**TABLE_II_1L, "kale": TABLE_II_1L["kale"] + 0.01}, 0.850, 0.932,
                         0, 0, {})
-    assert loss_1l(near, type_margin=0.015, totals_margin=0.01) == 0.0
+    assert loss_1l(near, LossWeights(type_margin=0.015, totals_margin=0.01)) == 0.0
     assert loss_1l(near) > 0
     far = CycleSummary({**TABLE_II_1L, "kale": TABLE_II_1L["kale"] - 0.035}, 0.836, 0.924,
                        0, 0, {})
-    assert loss_1l(far, totals_weight=2, type_margin=0.015, totals_margin=0.01) == \
+    assert loss_1l(far, LossWeights(2, 0.015, 0.01)) == \
         pytest.approx(0.02**2 + 2 * 0.01**2)
 
 
