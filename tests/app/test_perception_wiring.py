@@ -62,20 +62,25 @@ async def test_visual_servoing_before_the_cut_on_the_twin(make_app, probe: Probe
     assert isinstance(check["leaf_gone"], bool) and -1.0 <= check["ncc"] <= 1.0
 
 
-def _blind_onboard(app, folder) -> None:
-    """An on-board camera that gives no image (an upload folder that stays empty)."""
+async def _app_that_cannot_servo(make_app, probe: Probe, folder, **perception):
+    """An app on the twin camera whose on-board camera gives no image (an upload folder
+    that stays empty), with `perception` settings changed, once it is online."""
     from drivers.camera import open_camera
 
+    app = await make_app(local(31, 12, 5), servo=True,
+                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
+    if perception:
+        app.config = app.config.model_copy(update={
+            "perception": app.config.perception.model_copy(update=perception)})
     folder.mkdir(parents=True, exist_ok=True)
     app.onboard = open_camera(f"dir:{folder}", now=app.clock.now)
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    return app
 
 
 async def test_failed_servoing_skips_the_cut_by_default(make_app, probe: Probe,
                                                         tmp_path) -> None:
-    app = await make_app(local(31, 12, 5), servo=True,
-                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
-    _blind_onboard(app, tmp_path / "nothing")
-    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    app = await _app_that_cannot_servo(make_app, probe, tmp_path / "nothing")
     probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
     done = await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=60)
     assert done.json()["detail"]["not_cut"] == ["kale_1"]
@@ -88,12 +93,8 @@ async def test_failed_servoing_skips_the_cut_by_default(make_app, probe: Probe,
 
 async def test_failed_servoing_waits_for_the_operators_correction(make_app, probe: Probe,
                                                                   tmp_path) -> None:
-    app = await make_app(local(31, 12, 5), servo=True,
-                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
-    app.config = app.config.model_copy(update={"perception": app.config.perception.model_copy(
-        update={"servo_failure": "operator", "operator_timeout_s": 60.0})})
-    _blind_onboard(app, tmp_path / "nothing")
-    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    app = await _app_that_cannot_servo(make_app, probe, tmp_path / "nothing",
+                                       servo_failure="operator", operator_timeout_s=60.0)
     probe.command("correct", json.dumps({"plant": "kale_1", "skip": True}))
     early = await probe.wait_for("cmd/correct/result", lambda m: True)
     assert early.json()["status"] == "refused" and "waits for a correction" in \
@@ -171,12 +172,8 @@ async def test_an_unanswered_operator_call_times_out_on_the_gardens_clock(
         make_app, probe: Probe, tmp_path) -> None:
     import datetime as dt
 
-    app = await make_app(local(31, 12, 5), servo=True,
-                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
-    app.config = app.config.model_copy(update={"perception": app.config.perception.model_copy(
-        update={"servo_failure": "operator", "operator_timeout_s": 600.0})})
-    _blind_onboard(app, tmp_path / "nothing")
-    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    app = await _app_that_cannot_servo(make_app, probe, tmp_path / "nothing",
+                                       servo_failure="operator", operator_timeout_s=600.0)
     probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
     await probe.wait_for("/event", lambda m: m.json()["type"] == "operator needed",
                          timeout_s=30)
