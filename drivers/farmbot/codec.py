@@ -243,6 +243,16 @@ class Report:
         return (self.format() + FIRMWARE_EOL).encode("ascii")
 
 
+_BARE_TAG = re.compile(r" Q\d+\Z")
+NON_REPORT_LINES = frozenset({"", "home"})  # printed by the firmware itself (F81, F31)
+
+
+def is_plain_firmware_line(text: str) -> bool:
+    """Whether `text` is one of the firmware's own lines that are not reports: the empty
+    line after `R99 handler == NULL`, F81's `home`, and F84's bare ` Q<n>` (no axis)."""
+    return text in NON_REPORT_LINES or _BARE_TAG.match(text) is not None
+
+
 def decode_line(raw: bytes) -> str:
     """A received line (without its LF) as text; CodecError if it holds non-ASCII bytes."""
     try:

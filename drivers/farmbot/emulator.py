@@ -1,40 +1,72 @@
-"""A behavioural emulator of the FarmBot Arduino / Farmduino firmware 6.6.x.
+"""A behavioural emulator of the FarmBot Arduino / Farmduino firmware 6.6.x (6.6.23).
+
+This module is long on purpose: it is one firmware's protocol, whose parts (the main loop,
+the command processor, the movement loop and the handlers) share one state, as they do on
+the board. Fault injection lives in `faults`, the pins in `pins`, the speed profile in
+`motion`.
 
 It is the other side of the wire: bytes from the host go in through `feed()`, the
 firmware's lines come out through the writer given to `connect_output()`. It knows nothing
 of the transport; `pty_server` serves it on a pseudo-terminal. It runs as tasks of the
 asyncio event loop it is started in (`await emulator.start()`).
 
-What it reproduces (byte for byte where the protocol reference gives the format):
+What it reproduces, as the firmware's source (FarmBot/farmbot-arduino-firmware, `src/`)
+does it, byte for byte where the source or the transcript of the real firmware gives it:
 
-- the boot banner with the parameter dump, `R88` until `F22 P2 V1`, 5 s idle heartbeats
-  (`R00` or `R87`, `R82`, `R84`, `R85`, `R81`, `R88` while not configured), parameter
-  defaults and writes (F20-F22, kept over a reset only with USE_EEPROM = 1), `R83`;
-- per command `R08 *<line>*`, `R01`, `R02` or `R03 V<code>`, tagged `Q<q>`; `R09` for
-  unknown or unimplemented commands; one command in flight (input arriving meanwhile is
-  dropped; `E` and `@` are acted on anywhere);
-- moves timed by the firmware's speed profile (`motion`), with `R05`, `R04` and `R82`
-  reports while moving, clamping (stop at home / at max, axis lengths, R15-R17), homing
-  (through the encoders or the end stops: without either it runs into its timeout), axis
-  length calibration, `G28`, `F84`;
-- emergency stop (`R87`, written pins back to 0, servos detached, only F09, F20-F22 and
-  F81-F83 run), `F09`, abort with `@`;
-- pins (`pins.PinBank`): writes, reads, modes, servos on 4, 5, 6 and 11, the pin guard;
-- a physical carriage per axis (hard stops at 0 and the axis length, jams on demand), so a
-  reset loses the position and homing finds the real home again;
-- faults on demand (`faults`): drop or garble a reply, corrupt a command on its way in,
-  reset in the middle of a move, stall an axis, time out, stop answering.
+- The main loop: input is read a byte at a time between commands only; `E` or `e`
+  anywhere e-stops (and never reaches the line, nor its echo); a line runs on LF (or cut
+  at 99 characters). While a command runs, input waits in the 64-byte UART buffer and is
+  thrown away when the command ends ("clean serial buffer"), so an `E` sent during `F44`,
+  `F41`, `F42`, a parameter write or the pauses of homing is lost. Only the movement loop
+  reads the input while a command runs: there `E`/`e` stop at once (`R87 Q<q>`) and `@`
+  aborts (`R86 Q<q>`); every other byte is dropped. `@` outside a move is a character of
+  the next line.
+- The command processor: echo `R08 *<line>*`; e-stopped, anything but F09, F20-F22 and
+  F81-F83 gets `R87 Q<q>`; before `F22 P2 V1` a move (G00, G01, F11-F16) gets `R88 Q<q>`;
+  a garbage line `R09 Q0`, an unknown code `R09 Q<q>`, a code without a handler (F31,
+  F32, G01) `R09 Q<q>`, `R99 handler == NULL` and an empty line; those early answers
+  leave the command's Q in force (the next heartbeat prints it). Otherwise `R01`, the
+  handler, up to parameter 5 attempts for a failing move (`R07` before each retry; a
+  timeout is not retried), `R02` or `R03 V<error>`.
+- After an e-stop, the next pass of the main loop sets every pin a command wrote back to
+  0 (`R99 resetting digital pin<n>`, `R41 P<n> V0 Q0`) and detaches the servos: during a
+  move that is after the move's `R03`.
+- Reports: the idle report when 5 s passed since the last byte read between commands
+  (`R00` or `R87`, `R82`, `R84`, `R85`, `R81`, `R88` while not configured), so it comes at
+  once after a command that ran longer; the pin report (parameters 198 / 199) every 0.5 s
+  between commands and in the movement loop's report cycle, `R61 P<pin> V<0-1023>`
+  without a tag; the pin guard checked once a second between commands (a tripped guard
+  prints `R41 P<pin> V<value> Q0`).
+- Moves timed by the firmware's speed profile (`motion`), with `R05`, `R04` and `R82`
+  reports while moving, clamping (stop at home / at max, axis lengths, R15-R17), axis
+  timeouts (`R71`-`R73` without a tag, then `R99 timeout X axis`). G28 goes to 0 by
+  coordinates, Z first.
+- Homing as F11-F13 do it: to 0 by coordinates, then rounds of "move 10 mm away, home"
+  until three rounds in a row end within the allowed displacement (`R99 homing displaced
+  X <steps> / <mm> Y ... Z ...`; X and Y wait 0.5 s after a bad round). Home is found
+  through the encoders or the end stops; with neither, each homing move runs into the axis
+  timeout and X and Y home for ever, while Z gives up after three rounds with `R03 V2`
+  (observed on 6.6.23). `R11`-`R13` follow each homing move that found home.
+- `F84` prints `R99 Will zero X` (axes joined, a bare ` Q<q>` for none) and the zero takes
+  effect at the next idle report, which stores the position: `F82` before it shows the
+  old position, and a move before it starts from the old origin (the zero is lost).
+- `F81` prints `home`, `R81`, and `R41` for pins 8, 9, 10 and 13. Unknown parameter ids in
+  `F21` / `F22` print `R99 Error: invalid parameter id` and end `R02`. `F41` / `F44` write
+  only pins 1-52 in mode 0 or 1 (anything else is silently ignored, `R02`); `F43` takes
+  any mode (above 2 it is OUTPUT).
+- Parameters (F20-F22, kept over a reset only with USE_EEPROM = 1), `R83`, servos on
+  pins 4, 5, 6 and 11, a physical carriage per axis (hard stops at 0 and the axis length,
+  jams on demand), so a reset loses the position and homing finds the real home again.
+- `reset_on_open`: the Mega's DTR auto-reset, a reboot every time the host opens the port
+  (`host_opened()`, which `pty_server` calls).
 
-Inferences (behaviour the reference does not give; chosen to be plausible and consistent):
-`R09 Q<q>` carries the tag; unknown parameter ids and pins get `R03 V14`; `@` gives `R86`
-then `R03 V5`; clamp reports read `R15 X<mm>`; `R61` lines for the pins in parameters 198 /
-199 follow `R81` in the heartbeat; the Z2 speed parameters apply to Z moves going up; a
-still X or Y axis reports `R05 4` once and a still Z nothing (as in the transcript); R04 /
-R82 come every 0.42 firmware s (the firmware counts loop passes); only stalls are retried;
-a stall is noticed after missed-steps-max + 1 steps past the obstacle (no decay); `E`
-also ends an `F44` wait; the pin guard acts silently; input during boot is lost.
+Inferences (the source does not give them): clamp reports read `R15 X<mm>`; the Z2 speed
+parameters apply to Z moves going up; a still X or Y axis reports `R05 4` once and a
+still Z nothing (as in the transcript); R04 / R82 come every 0.42 firmware s (the firmware
+counts loop passes); a stall is noticed after missed-steps-max + 1 steps past the obstacle
+(no decay); `@` ends with error 5; input during boot is lost.
 
-Time: firmware durations (a move's profile, the 5 s heartbeat, timeouts, pauses) pass
+Time: firmware durations (a move's profile, the 5 s report, timeouts, pauses) pass
 `time_scale` times faster than real time, so tests run moves in milliseconds.
 Coordinates: firmware coordinates in mm; z is 0 at the top (home) and negative below.
 Threads: every method must be called in the emulator's event loop (see
@@ -47,6 +79,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import re
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -76,21 +109,17 @@ from drivers.farmbot.codec import (
     R_RETRY,
     R_STARTED,
     R_VERSION,
-    CodecError,
-    ParsedCommand,
     Report,
-    parse_command,
 )
 from drivers.farmbot.errors import (
     AXES,
     ERROR_ABORT,
     ERROR_EMERGENCY_STOP,
-    ERROR_INVALID_COMMAND,
     ERROR_NONE,
-    ERROR_STALL,
     ERROR_STALL_X,
     ERROR_TIMEOUT,
 )
+from drivers.farmbot.faults import Faults, garble
 from drivers.farmbot.motion import MOVE_START_S, AxisProfile, axis_profile
 from drivers.farmbot.pins import (
     TOOL_VERIFICATION_PIN,
@@ -103,14 +132,29 @@ log = logging.getLogger(__name__)
 
 DEFAULT_VERSION = "6.6.23.R.genesisK12-47732ea0"
 HEARTBEAT_S = 5.0  # idle report period, firmware s
+PIN_REPORT_S = 0.5  # periodic pin report (parameters 198 / 199), firmware s
+PIN_GUARD_TICK_S = 1.0  # the pin guard counts whole seconds
+HOMING_PAUSE_S = 0.5  # F11 / F12 after a homing round that was displaced too far
+HOMING_AWAY_MM = 10.0  # how far homing moves away from home before each homing move
+GOOD_HOMINGS = 3  # rounds in a row within the allowed displacement
 BOOT_S = 0.14  # from reset to the first banner line, firmware s
 REPORT_PAUSE_S = 0.1  # the pauses around a move's final reports, firmware s
 BUSY_FIRST_S, POSITION_FIRST_S, REPORT_PERIOD_S = 0.09, 0.20, 0.42  # R04 / R82 while moving
 MAX_TICKS = 100_000  # bound on R04 / R82 pairs planned for one motion
+RX_BUFFER_BYTES = 64  # the Arduino's UART receive buffer
+LINE_CUT_CHARS = MAX_INPUT_CHARS - 1  # a line is cut and run at 99 characters
+WRITABLE_PINS = range(1, 53)  # PinControl::writeValue acts on pins 1-52 only
+F81_PINS = (8, 9, 10, 13)  # F81 reads these after the end stops
 
 ESTOP_ALLOWED = frozenset({"F09", "F20", "F21", "F22", "F81", "F82", "F83"})
-CONFIG_GATED = frozenset({"G00", "G28", "F11", "F12", "F13", "F14", "F15", "F16"})
-RETRYABLE = frozenset({ERROR_STALL, ERROR_STALL_X, ERROR_STALL_X + 1, ERROR_STALL_X + 2})
+MOVEMENT_CODES = frozenset({"G00", "G01", "F11", "F12", "F13", "F14", "F15", "F16"})
+# codes the firmware's command parser knows; F31, F32 and G01 have no handler
+KNOWN_CODES = frozenset({
+    "G00", "G01", "G28", "F09", "F11", "F12", "F13", "F14", "F15", "F16", "F20", "F21",
+    "F22", "F31", "F32", "F41", "F42", "F43", "F44", "F61", "F81", "F82", "F83", "F84",
+})
+SHORT_NAMES = {"G0": "G00", "G1": "G01"}
+COMMAND_VALUE_LETTERS = frozenset("XYZABCSPVWTMQ")
 BANNER_BEFORE = ("Serial connection started", "Set input/output", "Read parameters")
 BANNER_AFTER = (
     "Load movement settings",
@@ -120,6 +164,7 @@ BANNER_AFTER = (
     "Check homing on boot",
     "ARDUINO STARTUP COMPLETE",
 )
+_NUMBER_PREFIX = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)")
 
 
 @dataclass(frozen=True)
@@ -140,6 +185,36 @@ class Geometry:
         if index == 2:
             return (-self.z_length_mm, 0.0)
         return (0.0, (self.x_length_mm, self.y_length_mm)[index])
+
+
+@dataclass(frozen=True)
+class FirmwareCommand:
+    """A command line as the firmware reads it: `code` ("G00"; None for a garbage line),
+    `values` per letter (atof of what follows it; later letters win), the tag `q`."""
+
+    code: str | None
+    values: dict[str, float]
+    q: int
+
+    def get(self, letter: str, default: float = 0.0) -> float:
+        """The value of `letter`, `default` if it was left out."""
+        return self.values.get(letter, default)
+
+
+def read_command(line: str) -> FirmwareCommand:
+    """`line` parsed as the firmware's Command does: a first token that does not start
+    with G or F is a garbage line (its letters are not parsed, so its Q is 0)."""
+    tokens = line.strip().split()
+    if not tokens or tokens[0][0] not in "GF":
+        return FirmwareCommand(None, {}, 0)
+    head = SHORT_NAMES.get(tokens[0], tokens[0])
+    code = head if head in KNOWN_CODES else "?"
+    values: dict[str, float] = {}
+    for token in tokens[1:]:
+        if token[0] in COMMAND_VALUE_LETTERS:
+            match = _NUMBER_PREFIX.match(token[1:])
+            values[token[0]] = float(match.group(0)) if match else 0.0
+    return FirmwareCommand(code, values, int(values.pop("Q", 0.0)))
 
 
 @dataclass
@@ -181,92 +256,21 @@ class _Motion:
     t0_s: float  # firmware time of the first step
 
 
-class Faults:
-    """Faults on demand, for tests. Each applies to the emulator it belongs to."""
-
-    def __init__(self, emulator: FirmwareEmulator) -> None:
-        self._emulator = emulator
-        self.drop: list[tuple[int, int]] = []  # (report code, remaining count)
-        self.garble: list[tuple[int | None, int]] = []
-        self.reset_at_fraction: float | None = None
-        self.jams_mm: dict[int, list[float]] = {}
-        self.timeout_axes: set[int] = set()
-        self.corruptions: list[tuple[str, str]] = []
-        self.answering = True
-
-    def drop_reply(self, code: int = R_DONE, count: int = 1) -> None:
-        """Do not send the next `count` reports with code `code` (R02 by default)."""
-        self.drop.append((code, count))
-
-    def garble_reply(self, code: int | None = None, count: int = 1) -> None:
-        """Corrupt the next `count` lines with code `code` (any line when None) on the wire."""
-        self.garble.append((code, count))
-
-    def reset_mid_move(self, fraction: float = 0.5) -> None:
-        """Reset the board when the next move has done `fraction` (0-1) of its stepping time."""
-        if not 0.0 <= fraction <= 1.0:
-            raise ValueError("fraction must be within 0..1")
-        self.reset_at_fraction = fraction
-
-    def stall_axis(self, axis: str, at_mm: float | None = None) -> None:
-        """Jam `axis` at physical `at_mm` (the carriage's current place when None).
-
-        With the axis's encoder enabled the firmware notices the missed steps (`R03 V31`-33
-        after its retries); without, it steps on and its position is silently wrong.
-        """
-        index = P.AXIS_INDEX[axis]
-        where = self._emulator.physical_position_mm[index] if at_mm is None else at_mm
-        self.jams_mm.setdefault(index, []).append(where)
-
-    def clear_stalls(self) -> None:
-        """Remove every jam."""
-        self.jams_mm.clear()
-
-    def time_out_next_move(self, axis: str) -> None:
-        """The next move of `axis` does not step (a hung driver): `R71`-73, then `R03 V2`."""
-        self.timeout_axes.add(P.AXIS_INDEX[axis])
-
-    def corrupt_input(self, old: str, new: str) -> None:
-        """Line noise towards the board: the next line holding `old` is read with `new`."""
-        self.corruptions.append((old, new))
-
-    def stop_answering(self) -> None:
-        """The board hangs: input is ignored and nothing is sent until resume_answering()."""
-        self.answering = False
-
-    def resume_answering(self) -> None:
-        """End stop_answering() (the board goes on from where it hung)."""
-        self.answering = True
-
-    def clear(self) -> None:
-        """Remove every fault."""
-        self.drop.clear()
-        self.garble.clear()
-        self.reset_at_fraction = None
-        self.jams_mm.clear()
-        self.timeout_axes.clear()
-        self.corruptions.clear()
-        self.answering = True
-
-    def _take(self, rules: list[tuple[int | None, int]] | list[tuple[int, int]], code: int) -> bool:
-        for n, (want, left) in enumerate(rules):
-            if want is None or want == code:
-                if left <= 1:
-                    del rules[n]
-                else:
-                    rules[n] = (want, left - 1)
-                return True
-        return False
+Handler = Callable[[FirmwareCommand], Awaitable[int]]
 
 
-def garble(line: bytes) -> bytes:
-    """The kind of damage line noise does: high bits set on two bytes, and a stray byte."""
-    data = bytearray(line)
-    for n in (1, 2):
-        if n < len(data) - 2:
-            data[n] |= 0x80
-    data.insert(min(4, len(data) - 2), 0xFF)
-    return bytes(data)
+async def wait_event(event: asyncio.Event, timeout_s: float) -> bool:
+    """Wait until `event` is set or `timeout_s` passed; whether it is set. Unlike
+    `asyncio.wait_for` on Python 3.11, a cancellation that comes as the event is set is
+    never swallowed (the emulator's tasks are cancelled by every reset)."""
+    if event.is_set():
+        return True
+    waiter = asyncio.ensure_future(event.wait())
+    try:
+        await asyncio.wait({waiter}, timeout=timeout_s)
+    finally:
+        waiter.cancel()
+    return event.is_set()
 
 
 class FirmwareEmulator:
@@ -287,6 +291,7 @@ class FirmwareEmulator:
         version: str = DEFAULT_VERSION,
         geometry: Geometry | None = None,
         heartbeat_s: float = HEARTBEAT_S,
+        reset_on_open: bool = False,
     ) -> None:
         if time_scale <= 0:
             raise ValueError("time_scale must be > 0")
@@ -294,33 +299,43 @@ class FirmwareEmulator:
         self.version = version
         self.geometry = geometry or Geometry()
         self.heartbeat_s = heartbeat_s
+        self.reset_on_open = reset_on_open
         self.pins = PinBank()
         self.faults = Faults(self)
         self.received: list[str] = []  # every command line the firmware read, as received
         self.sent: deque[str] = deque(maxlen=20000)  # every line sent (before fault damage)
         self.boots = 0
+        self.estop_times_s: list[float] = []  # event-loop time of each e-stop taking effect
+        self.bytes_lost = 0  # input dropped because the UART buffer was full
         self._write: Callable[[bytes], None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._epoch = 0.0
         self._values: dict[int, int] = dict(P.DEFAULTS)
         self._eeprom: dict[int, int] = dict(P.DEFAULTS)
-        self._steps = [0, 0, 0]
+        self._steps = [0, 0, 0]  # CurrentState: what F82 reports and moves start from
+        self._pending_zero: set[int] = set()  # F84 axes, applied when the position is stored
+        self._home_missed = [0, 0, 0]  # steps counted past home by the last homing moves
         self._physical_mm = list(self.geometry.start_mm)
         self._estopped = False
+        self._estop_handled = False  # previousEmergencyStop of the main loop
+        self._abort_requested = False
         self._state = "off"  # off, booting, idle, busy
-        self._line = bytearray()
+        self._rx = bytearray()  # the UART receive buffer
+        self._line = bytearray()  # the line being read between commands
         self._pending: str | None = None
-        self._line_ready = asyncio.Event()
+        self._wake = asyncio.Event()
+        self._serial_live = False  # the movement loop reads the input
         self._interrupt = asyncio.Event()
         self._interrupt_reason: str | None = None
         self._q = 0
         self._motion: _Motion | None = None
         self._main: asyncio.Task[None] | None = None
-        self._last_activity = 0.0
-        self._guard_timers: dict[int, asyncio.TimerHandle] = {}
-        self._pulse_due: dict[int, float] = {}  # pin -> firmware time its F44 pulse ends
+        self._last_action_s = 0.0
+        self._last_pin_report_s = 0.0
+        self._guard_check_s = 0.0
+        self._guard_counts: dict[int, int] = {}
         self._motion_hooks: list[Callable[[tuple[float, float, float]], None]] = []
-        self._handlers: dict[str, Callable[[ParsedCommand], Awaitable[int]]] = {
+        self._handlers: dict[str, Handler] = {
             "G00": self._g00, "G28": self._g28, "F09": self._f09,
             "F11": self._home_x, "F12": self._home_y, "F13": self._home_z,
             "F14": self._calibrate_x, "F15": self._calibrate_y, "F16": self._calibrate_z,
@@ -358,7 +373,6 @@ class FirmwareEmulator:
     async def stop(self) -> None:
         """Power off."""
         task, self._main = self._main, None
-        self._cancel_guards()
         self._state = "off"
         if task is not None:
             task.cancel()
@@ -377,33 +391,31 @@ class FirmwareEmulator:
         task = self._main
         if task is not None:
             task.cancel()
-        self._cancel_guards()
         self._power_on()
+
+    def host_opened(self) -> None:
+        """The host opened the port: with `reset_on_open` (a Mega's DTR auto-reset) the
+        board reboots."""
+        if self.reset_on_open and self._loop is not None and self._state != "off":
+            log.info("the host opened the port: DTR resets the board")
+            self.reset()
 
     def feed(self, data: bytes) -> None:
         """Bytes from the host, as they arrive on the wire."""
         if self._state in ("off", "booting") or not self.faults.answering:
             return
-        assert self._loop is not None
-        self._last_activity = self._loop.time()
         for byte in data:
-            if byte == 0x45:  # E
-                self._emergency_stop()
-            elif byte == 0x40:  # @
-                self._abort()
-            elif self._state != "idle" or self._pending is not None:
-                continue  # the firmware drops input that arrives during a command
-            elif byte == 0x0A:
-                line = self._line.decode("ascii", "replace")
-                self._line.clear()
-                if line.strip():
-                    self._take_line(line)
+            if self._serial_live:
+                self._rx.append(byte)
+                self._read_in_motion()
+            elif self._state == "idle" and self._pending is None:
+                self._rx.append(byte)  # the main loop reads faster than bytes arrive
+                self._read_between_commands()
+            elif len(self._rx) < RX_BUFFER_BYTES:
+                self._rx.append(byte)
             else:
-                self._line.append(byte)
-                if len(self._line) >= MAX_INPUT_CHARS:
-                    line = self._line.decode("ascii", "replace")
-                    self._line.clear()
-                    self._take_line(line)
+                self.bytes_lost += 1  # the UART buffer is full
+        self._wake.set()
 
     # -- public: state -----------------------------------------------------------------------
 
@@ -417,6 +429,16 @@ class FirmwareEmulator:
     def booted(self) -> bool:
         """Whether the banner is complete and the firmware is taking commands."""
         return self._state in ("idle", "busy")
+
+    @property
+    def busy(self) -> bool:
+        """Whether a command is running."""
+        return self._state == "busy"
+
+    @property
+    def moving(self) -> bool:
+        """Whether the motors are stepping (a move or a homing move)."""
+        return self._motion is not None
 
     @property
     def config_ok(self) -> bool:
@@ -464,15 +486,19 @@ class FirmwareEmulator:
     # -- output ------------------------------------------------------------------------------
 
     def _emit(self, report: Report) -> None:
-        line = report.format()
+        self._emit_line(report.format(), report.code)
+
+    def _emit_line(self, line: str, code: int | None = None) -> None:
+        """Send `line` (CR LF added); `code` is its report code for the faults (None: none)."""
         self.sent.append(line)
         if not self.faults.answering:
             return
-        if self.faults._take(self.faults.drop, report.code):
+        key = -1 if code is None else code
+        if self.faults.take(self.faults.drop, key):
             log.debug("fault: dropped %r", line)
             return
         data = (line + "\r\n").encode("ascii")
-        if self.faults._take(self.faults.garble, report.code):
+        if self.faults.take(self.faults.garble, key):
             data = garble(data)
             log.debug("fault: garbled %r", line)
         if self._write is not None:
@@ -507,18 +533,33 @@ class FirmwareEmulator:
             fields += [(f"{axis}A", a), (f"{axis}B", b)]
         return Report(R_END_STOPS, tuple(fields), q)
 
-    def _heartbeat(self) -> None:
-        self._emit(Report.of(R_ESTOPPED if self._estopped else R_IDLE, q=0))
-        for code in (R_POSITION, R_ENCODERS_MM, R_ENCODERS_RAW):
-            self._emit(self._position_report(code, 0))
-        self._emit(self._end_stops(0))
+    def _pin_reports(self) -> None:
+        """`R61 P<pin> V<analog>` for the pins of parameters 198 / 199 (no tag)."""
         for param in (P.PIN_REPORT_1, P.PIN_REPORT_2):
             pin = self._values[param]
-            if pin:
-                value = self.pins.read(pin, ValueMode.ANALOG)
-                self._emit(Report.of(R_PIN_REPORT, q=0, P=pin, V=value))
+            if 0 < pin < 70:
+                self._emit(Report.of(R_PIN_REPORT, P=pin, V=self.pins.read(pin,
+                                                                          ValueMode.ANALOG)))
+
+    def _pin_value_report(self, pin: int, q: int) -> None:
+        """PinControl::readValue: `R41 P<pin> V<digital> Q<q>`."""
+        self._emit(Report.of(R_PIN, q=q, P=pin, V=self.pins.read(pin, ValueMode.DIGITAL)))
+
+    def _heartbeat(self) -> None:
+        self._emit(Report.of(R_ESTOPPED if self._estopped else R_IDLE, q=self._q))
+        self._store_position()
+        for code in (R_POSITION, R_ENCODERS_MM, R_ENCODERS_RAW):
+            self._emit(self._position_report(code, self._q))
+        self._emit(self._end_stops(self._q))
         if not self.config_ok:
-            self._emit(Report.of(R_NOT_CONFIGURED, q=0))
+            self._emit(Report.of(R_NOT_CONFIGURED, q=self._q))
+
+    def _store_position(self) -> None:
+        """Movement::storePosition: the axes' own positions become CurrentState's (this is
+        when an F84 zero takes effect)."""
+        for index in sorted(self._pending_zero):
+            self._steps[index] = 0
+        self._pending_zero.clear()
 
     # -- main loop ---------------------------------------------------------------------------
 
@@ -527,13 +568,18 @@ class FirmwareEmulator:
         self._state = "booting"
         self._values = dict(self._eeprom) if self._eeprom[P.USE_EEPROM] == 1 else dict(P.DEFAULTS)
         self._steps = [0, 0, 0]
-        self._estopped = False
+        self._pending_zero.clear()
+        self._home_missed = [0, 0, 0]
+        self._estopped = self._estop_handled = self._abort_requested = False
+        self._rx.clear()
         self._line.clear()
         self._pending = None
+        self._serial_live = False
         self._interrupt.clear()
         self._interrupt_reason = None
         self._motion = None
         self._q = 0
+        self._guard_counts.clear()
         self.pins.power_on_reset(self.now_s())
         self._main = self._loop.create_task(self._run(), name="farmbot-emulator")
 
@@ -549,104 +595,179 @@ class FirmwareEmulator:
         await self._home_at_boot()
         self._say(BANNER_AFTER[-1])
         self._state = "idle"
+        now = self.now_s()
+        self._last_action_s = self._last_pin_report_s = self._guard_check_s = now
         assert self._loop is not None
-        self._last_activity = self._loop.time()
-        period_s = self.heartbeat_s / self.time_scale
         while True:
-            if self._pending is None:
-                now = self._loop.time()
-                due = self._last_activity + period_s
-                if now >= due:
-                    self._heartbeat()
-                    self._last_activity = now
-                    continue
-                self._line_ready.clear()
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._line_ready.wait(), due - now)
+            if self._pending is not None:
+                line, self._pending = self._pending, None
+                await self._execute(line)
+                self._check_emergency_stop()
+                self._periodic_reports()
+                self._read_between_commands()
                 continue
-            line, self._pending = self._pending, None
-            await self._execute(line)
-            self._last_activity = self._loop.time()
+            self._check_pin_guard()
+            self._check_emergency_stop()
+            self._periodic_reports()
+            self._read_between_commands()
+            if self._pending is not None:
+                continue
+            self._wake.clear()
+            await wait_event(self._wake, self._idle_wait_s())
+
+    def _idle_wait_s(self) -> float:
+        """Real seconds until the main loop has something to do when no input comes."""
+        now = self.now_s()
+        due = [self._last_action_s + self.heartbeat_s]
+        if self._values[P.PIN_REPORT_1] or self._values[P.PIN_REPORT_2]:
+            due.append(self._last_pin_report_s + PIN_REPORT_S)
+        if any(self._values[base] for base in P.PIN_GUARD_BASES):
+            due.append(self._guard_check_s + PIN_GUARD_TICK_S)
+        # the firmware compares with ">": wake just after the due time
+        return max(min(due) - now, 0.0) / self.time_scale + 1e-4
+
+    def _periodic_reports(self) -> None:
+        """periodicChecksAndReport: the pin report, then the idle report."""
+        now = self.now_s()
+        if now - self._last_pin_report_s > PIN_REPORT_S:
+            self._last_pin_report_s = now
+            self._pin_reports()
+        if now - self._last_action_s > self.heartbeat_s:
+            self._heartbeat()
+            self._last_action_s = self.now_s()
+
+    def _check_pin_guard(self) -> None:
+        """checkPinGuard: once a second (catching up after a command), count each guarded
+        pin that is active; at its timeout drive it inactive and report it."""
+        while self.now_s() - self._guard_check_s >= PIN_GUARD_TICK_S:
+            self._guard_check_s += PIN_GUARD_TICK_S
+            for base in P.PIN_GUARD_BASES:
+                pin = self._values[base]
+                if not 0 < pin < 70:
+                    continue
+                timeout_s, active = self._values[base + 1], self._values[base + 2]
+                if self.pins.read(pin, ValueMode.DIGITAL) != active:
+                    self._guard_counts[base] = 0
+                    continue
+                count = self._guard_counts.get(base, 0) + 1
+                self._guard_counts[base] = count
+                if count >= timeout_s:
+                    self._guard_counts[base] = 0
+                    self.pins.write(pin, 1 - active, ValueMode.DIGITAL, "pin_guard", self.now_s())
+                    self._pin_value_report(pin, self._q)
+
+    def _check_emergency_stop(self) -> None:
+        """checkEmergencyStop: on a new e-stop, motors off, written pins to 0 (reported),
+        servos detached."""
+        if self._estopped and not self._estop_handled:
+            for pin, mode in self.pins.emergency_stop(self.now_s()):
+                kind = "analog" if mode == ValueMode.ANALOG else "digital"
+                self._say(f"resetting {kind} pin{pin}")
+                self._pin_value_report(pin, self._q)
+        self._estop_handled = self._estopped
+
+    def _read_between_commands(self) -> None:
+        """checkSerialInputs, byte by byte, until a line is complete (the rest waits)."""
+        if self._state != "idle":
+            return
+        while self._rx and self._pending is None:
+            byte = self._rx.pop(0)
+            self._last_action_s = self.now_s()
+            if byte in (0x45, 0x65):  # E, e
+                self._engage_estop()
+                self._check_emergency_stop()
+                continue
+            self._line.append(byte)
+            if len(self._line) >= LINE_CUT_CHARS:
+                self._line.append(0x0A)
+            if self._line[-1] == 0x0A or len(self._line) >= MAX_INPUT_CHARS:
+                text = self._line[:-1].decode("ascii", "replace")
+                complete = len(self._line) > 1
+                self._line.clear()
+                if complete:
+                    self._pending = self.faults.corrupted(text)
+                    self._wake.set()
 
     async def _home_at_boot(self) -> None:
         for index in (2, 1, 0):
             if self._values[P.HOME_AT_BOOT_X + index]:
                 self._state = "busy"
-                await self._home(index, q=0)
-
-    def _take_line(self, line: str) -> None:
-        for n, (old, new) in enumerate(self.faults.corruptions):
-            if old in line:
-                line = line.replace(old, new, 1)
-                del self.faults.corruptions[n]
-                break
-        self._pending = line
-        self._line_ready.set()
+                await self._homing_move(index, 0)
+                await self._motion_reports(0, ERROR_NONE)
 
     async def _execute(self, raw: str) -> None:
+        """GCodeProcessor::execute for one line."""
         self._state = "busy"
         self.received.append(raw)
-        self._interrupt.clear()
-        self._interrupt_reason = None
         self._emit(Report(R_ECHO, text=raw))
-        try:
-            command = parse_command(raw)
-        except CodecError:
-            self._finish(Report.of(R_INVALID, q=0))
-            return
+        command = read_command(raw)
         self._q = q = command.q
-        handler = self._handlers.get(command.code)
+        code = command.code
+        if self._estopped and code not in ESTOP_ALLOWED:
+            return self._early(Report.of(R_ESTOPPED, q=q))
+        if not self.config_ok and code in MOVEMENT_CODES:
+            return self._early(Report.of(R_NOT_CONFIGURED, q=q))
+        if code is None or code == "?":
+            return self._early(Report.of(R_INVALID, q=q))
+        handler = self._handlers.get(code)
         if handler is None:
-            self._finish(Report.of(R_INVALID, q=q))
-            return
-        if self._estopped and command.code not in ESTOP_ALLOWED:
-            self._finish(Report.of(R_ESTOPPED, q=q))
-            return
-        if not self.config_ok and command.code in CONFIG_GATED:
-            self._finish(Report.of(R_NOT_CONFIGURED, q=q))
-            return
-        attempts = 0
-        while True:
-            if attempts:
+            self._early(Report.of(R_INVALID, q=q))
+            self._say("handler == NULL")
+            self._emit_line("")
+            return None
+        self._emit(Report.of(R_STARTED, q=q))
+        attempts = max(self._values[P.MOV_NR_RETRY], 1)
+        attempt, error = 0, ERROR_NONE
+        while attempt < 1 or (not self._estopped and not self._abort_requested
+                              and attempt < attempts and error not in (ERROR_NONE,
+                                                                       ERROR_TIMEOUT)):
+            attempt += 1
+            if attempt > 1:
                 self._emit(Report.of(R_RETRY, q=q))
-            self._emit(Report.of(R_STARTED, q=q))
-            code = await handler(command)
-            attempts += 1
-            if code in RETRYABLE and attempts <= self._values[P.MOV_NR_RETRY]:
-                continue
-            break
-        if code and command.code in CONFIG_GATED and self._values[P.E_STOP_ON_MOV_ERR] == 1:
-            self._estopped = True
-        if code == ERROR_NONE:
-            self._finish(Report.of(R_DONE, q=q))
-        else:
-            self._finish(Report.of(R_ERROR, q=q, V=code))
-
-    def _finish(self, report: Report) -> None:
+            error = await handler(command)
+        delay_s = self.faults.slow.pop(code, 0.0)
+        if delay_s:
+            await self._sleep(delay_s)
+        self._rx.clear()  # "clean serial buffer": what came meanwhile is lost
+        if error and code in MOVEMENT_CODES and self._values[P.E_STOP_ON_MOV_ERR] == 1:
+            self._engage_estop()
         self._state = "idle"
+        if error == ERROR_NONE:
+            self._emit(Report.of(R_DONE, q=q))
+        else:
+            self._emit(Report.of(R_ERROR, q=q, V=error))
         self._q = 0
+        self._abort_requested = False
+        return None
+
+    def _early(self, report: Report) -> None:
+        """An answer that ends a command before it runs (the Q stays, the input too)."""
+        self._state = "idle"
         self._emit(report)
 
     # -- E and @ -----------------------------------------------------------------------------
 
-    def _emergency_stop(self) -> None:
-        busy = self._state == "busy"
-        if busy and not self._estopped:
-            self._emit(Report.of(R_ESTOPPED, q=self._q))
+    def _engage_estop(self) -> None:
         if not self._estopped:
-            self._estopped = True
-            for pin in self.pins.emergency_stop(self.now_s()):
-                self._emit(Report.of(R_PIN, q=self._q, P=pin, V=0))
-            self._cancel_guards()
-        if busy:
-            self._interrupt_reason = "estop"
-            self._interrupt.set()
+            assert self._loop is not None
+            self.estop_times_s.append(self._loop.time())
+        self._estopped = True
 
-    def _abort(self) -> None:
-        if self._state == "busy" and self._motion is not None and self._interrupt_reason is None:
-            self._emit(Report.of(R_ABORTED, q=self._q))
-            self._interrupt_reason = "abort"
-            self._interrupt.set()
+    def _read_in_motion(self) -> None:
+        """The movement loop's reads: E / e stop, @ aborts, anything else is dropped."""
+        data, self._rx = bytes(self._rx), bytearray()
+        for byte in data:
+            if byte in (0x45, 0x65):
+                self._engage_estop()
+                if self._interrupt_reason != "estop":
+                    self._emit(Report.of(R_ESTOPPED, q=self._q))
+                    self._interrupt_reason = "estop"
+                    self._interrupt.set()
+            elif byte == 0x40 and self._interrupt_reason is None:
+                self._emit(Report.of(R_ABORTED, q=self._q))
+                self._abort_requested = True
+                self._interrupt_reason = "abort"
+                self._interrupt.set()
 
     # -- time --------------------------------------------------------------------------------
 
@@ -661,8 +782,7 @@ class FirmwareEmulator:
         if remaining <= 0:
             await asyncio.sleep(0)  # late: still look at the input, as each loop pass does
             return self._interrupt_reason is not None
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._interrupt.wait(), remaining)
+        await wait_event(self._interrupt, remaining)
         return self._interrupt_reason is not None  # also when E came with the timeout
 
     # -- axes --------------------------------------------------------------------------------
@@ -701,6 +821,9 @@ class FirmwareEmulator:
                 best, hard = jam, False
         return best, hard
 
+    def _home_direction(self, index: int) -> int:
+        return 1 if self._values[P.HOME_UP_X + index] == 1 else -1
+
     def _make_run(
         self,
         index: int,
@@ -716,7 +839,7 @@ class FirmwareEmulator:
         start_mm = self._physical_mm[index]
         timeout_s = float(self._values[P.TIMEOUT_X + index])
         if homing:
-            direction = 1 if index == 2 else -1
+            direction = self._home_direction(index)
         else:
             direction = (target_steps > start) - (target_steps < start)
         going_up = index == 2 and direction > 0
@@ -784,10 +907,24 @@ class FirmwareEmulator:
     async def _motion_run(
         self, runs: list[_AxisRun], q: int, *, homing: bool = False
     ) -> tuple[int, int | None]:
-        """Step `runs` (one per axis, in X, Y, Z order) with the firmware's reports.
+        """Step `runs` (one per axis, in X, Y, Z order) with the firmware's reports, the
+        input read by the movement loop.
 
         Returns (error code, index of the axis whose stall/home detection ended it).
         """
+        self._pending_zero.clear()  # moves start from CurrentState: an unstored zero is lost
+        self._interrupt.clear()
+        self._interrupt_reason = "estop" if self._estopped else None
+        self._serial_live = True
+        self._read_in_motion()  # what waited in the buffer (homing's pauses) is read now
+        try:
+            return await self._stepping(runs, q, homing)
+        finally:
+            self._serial_live = False
+
+    async def _stepping(
+        self, runs: list[_AxisRun], q: int, homing: bool
+    ) -> tuple[int, int | None]:
         self._emit(self._end_stops(q))
         if await self._sleep_until(self.now_s() + MOVE_START_S):
             return self._motion_end(runs, 0.0, q, self._interrupt_code(), None)
@@ -852,6 +989,7 @@ class FirmwareEmulator:
                 steps = [by_index[i].firmware_steps(t) if i in by_index else self._steps[i]
                          for i in range(3)]
                 self._emit(self._position_report(R_POSITION, q, steps))
+                self._pin_reports()
             elif kind == "detect":
                 stop_t, detected = t, index
                 if not homing:
@@ -859,7 +997,8 @@ class FirmwareEmulator:
                     code = ERROR_STALL_X + index
                 break
             elif kind == "timeout":
-                self._emit(Report.of(71 + index, q=q))
+                self._emit_line(f"R{71 + index}", 71 + index)  # no tag: the firmware prints none
+                self._say(f"timeout {AXES[index].upper()} axis")
                 stop_t, code = t, ERROR_TIMEOUT
                 break
             elif kind == "reset":
@@ -892,6 +1031,9 @@ class FirmwareEmulator:
         if code == ERROR_EMERGENCY_STOP:
             self._say("emergency stop")
             self._say("error")
+        elif code == ERROR_ABORT:
+            self._say("movement abort")
+            self._say("error")
         return code, detected
 
     async def _motion_reports(self, q: int, code: int) -> None:
@@ -920,21 +1062,71 @@ class FirmwareEmulator:
         await self._motion_reports(q, code)
         return code
 
-    async def _home(self, index: int, q: int) -> int:
-        """Find home on one axis: drive towards 0 until the encoder or the end stop says so."""
+    async def _homing_move(self, index: int, q: int) -> tuple[int, int]:
+        """One move towards home on axis `index` until home is found (encoder or end stop)
+        or the axis times out: (error code, steps counted past coordinate 0)."""
+        start = self._steps[index]
         run = self._make_run(index, 0, homing=True)
         code, detected = await self._motion_run([run], q, homing=True)
+        done = abs(self._steps[index] - start)
         if code == ERROR_NONE and detected == index:
             self._steps[index] = 0
+        up = run.direction > 0
+        if index == 2 and code == ERROR_TIMEOUT:
+            missed = 0  # observed on 6.6.23: Z's count does not grow when nothing finds home
+        elif (start >= 0) if up else (start <= 0):
+            missed = done
+        else:
+            missed = max(0, done - abs(start) + 1)
+        return code, missed
+
+    async def _home(self, index: int, q: int) -> int:
+        """F11 / F12 / F13: to 0 by coordinates, then rounds of moving away and homing until
+        three in a row are displaced little enough (see the module docstring)."""
+        spm = int(self._spm(index))
+        missed_max = self._values[P.ENCODER_MISSED_STEPS_MAX_X + index]
+        if index == 2:
+            allowed = 5 + missed_max // spm
+            code, self._home_missed[2] = await self._homing_move(2, q)
+            await self._homing_reports(2, q, code)
+            if self._estopped or self._abort_requested:
+                return code
+        else:
+            allowed = 20 + (missed_max * 3) // spm
+        away = round(self._home_direction(index) * -HOMING_AWAY_MM * spm)
+        code = await self._move({index: 0}, q)
+        good = 0
+        while not (self._estopped or self._abort_requested):
+            code = await self._move({index: away}, q)
+            if self._estopped or self._abort_requested:
+                break
+            code, self._home_missed[index] = await self._homing_move(index, q)
+            await self._homing_reports(index, q, code)
+            if self._estopped or self._abort_requested:
+                break
+            self._say("homing displaced " + " ".join(
+                f"{AXES[i].upper()} {self._home_missed[i]} / {self._home_missed[i] // spm}"
+                for i in range(3)))
+            if self._home_missed[index] // spm < allowed:
+                good += 1
+                if good >= GOOD_HOMINGS:
+                    self._steps[index] = 0
+                    break
+            else:
+                good = 0
+                if index < 2:
+                    await self._sleep(HOMING_PAUSE_S)  # input waits in the buffer meanwhile
+        return code
+
+    async def _homing_reports(self, index: int, q: int, code: int) -> None:
         await self._motion_reports(q, code)
         if code == ERROR_NONE:
             self._emit(Report.of(11 + index, q=q))
-        return code
 
     # -- command handlers --------------------------------------------------------------------
 
-    async def _g00(self, command: ParsedCommand) -> int:
-        q = command.q
+    async def _g00(self, command: FirmwareCommand) -> int:
+        q = self._q
         targets: dict[int, int] = {}
         speeds: dict[int, float] = {}
         for index, (letter, speed_letter) in enumerate((("X", "A"), ("Y", "B"), ("Z", "C"))):
@@ -959,25 +1151,26 @@ class FirmwareEmulator:
             dest = max(dest, -length) if home_up else min(dest, length)
         return dest
 
-    async def _g28(self, command: ParsedCommand) -> int:
+    async def _g28(self, command: FirmwareCommand) -> int:
         for index in (2, 1, 0):
-            code = await self._move({index: 0}, command.q)
+            code = await self._move({index: 0}, self._q)
             if code != ERROR_NONE:
                 return code
         return ERROR_NONE
 
-    async def _home_x(self, command: ParsedCommand) -> int:
-        return await self._home(0, command.q)
+    async def _home_x(self, command: FirmwareCommand) -> int:
+        return await self._home(0, self._q)
 
-    async def _home_y(self, command: ParsedCommand) -> int:
-        return await self._home(1, command.q)
+    async def _home_y(self, command: FirmwareCommand) -> int:
+        return await self._home(1, self._q)
 
-    async def _home_z(self, command: ParsedCommand) -> int:
-        return await self._home(2, command.q)
+    async def _home_z(self, command: FirmwareCommand) -> int:
+        return await self._home(2, self._q)
 
     async def _calibrate(self, index: int, q: int) -> int:
         """Measure the axis: home, drive to the far end until found, store its length, home."""
-        code = await self._home(index, q)
+        code, _ = await self._homing_move(index, q)
+        await self._homing_reports(index, q, code)
         if code != ERROR_NONE:
             return code
         run = self._make_run(index, -(10**9) if index == 2 else 10**9)
@@ -992,145 +1185,102 @@ class FirmwareEmulator:
         if code != ERROR_NONE:
             return code
         self._emit(Report.of(R_PARAM_CALIBRATED, q=q, P=P.AXIS_NR_STEPS_X + index, V=length))
-        return await self._home(index, q)
+        code, _ = await self._homing_move(index, q)
+        await self._homing_reports(index, q, code)
+        return code
 
-    async def _calibrate_x(self, command: ParsedCommand) -> int:
-        return await self._calibrate(0, command.q)
+    async def _calibrate_x(self, command: FirmwareCommand) -> int:
+        return await self._calibrate(0, self._q)
 
-    async def _calibrate_y(self, command: ParsedCommand) -> int:
-        return await self._calibrate(1, command.q)
+    async def _calibrate_y(self, command: FirmwareCommand) -> int:
+        return await self._calibrate(1, self._q)
 
-    async def _calibrate_z(self, command: ParsedCommand) -> int:
-        return await self._calibrate(2, command.q)
+    async def _calibrate_z(self, command: FirmwareCommand) -> int:
+        return await self._calibrate(2, self._q)
 
-    async def _f09(self, command: ParsedCommand) -> int:
+    async def _f09(self, command: FirmwareCommand) -> int:
         self._estopped = False
         return ERROR_NONE
 
-    async def _f20(self, command: ParsedCommand) -> int:
+    async def _f20(self, command: FirmwareCommand) -> int:
         for spec in P.SPECS:
-            self._emit(Report.of(R_PARAM, q=command.q, P=spec.id, V=self._values[spec.id]))
-        self._emit(Report.of(R_PARAMS_DONE, q=command.q))
+            self._emit(Report.of(R_PARAM, q=self._q, P=spec.id, V=self._values[spec.id]))
+        self._emit(Report.of(R_PARAMS_DONE, q=self._q))
         return ERROR_NONE
 
-    async def _f21(self, command: ParsedCommand) -> int:
+    async def _f21(self, command: FirmwareCommand) -> int:
         pid = int(command.get("P"))
         if pid not in self._values:
-            return ERROR_INVALID_COMMAND
-        self._emit(Report.of(R_PARAM, q=command.q, P=pid, V=self._values[pid]))
+            self._say("Error: invalid parameter id")
+            return ERROR_NONE
+        self._emit(Report.of(R_PARAM, q=self._q, P=pid, V=self._values[pid]))
         return ERROR_NONE
 
-    async def _f22(self, command: ParsedCommand) -> int:
+    async def _f22(self, command: FirmwareCommand) -> int:
         pid, value = int(command.get("P")), int(command.get("V"))
         if pid not in self._values:
-            return ERROR_INVALID_COMMAND
+            self._say("Error: invalid parameter id")
+            return ERROR_NONE
         self._values[pid] = value
         self._eeprom[pid] = value
-        self._emit(Report.of(R_PARAM, q=command.q, P=pid, V=value))
+        self._emit(Report.of(R_PARAM, q=self._q, P=pid, V=value))
         return ERROR_NONE
 
-    def _pin_of(self, command: ParsedCommand) -> int | None:
-        pin = int(command.get("P"))
-        return pin if 0 <= pin < 70 else None
+    def _write_pin(self, pin: int, value: int, mode: int) -> None:
+        """PinControl::writeValue: pins 1-52, mode 0 or 1; anything else does nothing."""
+        if pin in WRITABLE_PINS and mode in (0, 1):
+            self.pins.write(pin, value, ValueMode(mode), "command", self.now_s())
 
-    async def _f41(self, command: ParsedCommand) -> int:
-        pin = self._pin_of(command)
-        if pin is None:
-            return ERROR_INVALID_COMMAND
-        mode = ValueMode.ANALOG if int(command.get("M")) == 1 else ValueMode.DIGITAL
-        self._write_pin(pin, int(command.get("V")), mode, "command")
+    async def _f41(self, command: FirmwareCommand) -> int:
+        self._write_pin(int(command.get("P")), int(command.get("V")), int(command.get("M")))
         return ERROR_NONE
 
-    def _write_pin(self, pin: int, value: int, mode: ValueMode, cause: str,
-                   at_s: float | None = None) -> None:
-        written = self.pins.write(pin, value, mode, cause,
-                                  self.now_s() if at_s is None else min(at_s, self.now_s()))
-        self._guard(pin, written)
-
-    def _guard(self, pin: int, value: int) -> None:
-        """The pin guard: a guarded pin left active past its timeout is forced inactive."""
-        assert self._loop is not None
-        for base in P.PIN_GUARD_BASES:
-            if pin == 0 or self._values[base] != pin:
-                continue
-            timer = self._guard_timers.pop(pin, None)
-            if timer is not None:
-                timer.cancel()
-            active = self._values[base + 2]
-            timeout_s = self._values[base + 1]
-            if value == active and timeout_s > 0:
-                self._guard_timers[pin] = self._loop.call_later(
-                    timeout_s / self.time_scale, self._guard_expired, pin, 1 - active,
-                    self.now_s() + timeout_s,
-                )
-
-    def _guard_expired(self, pin: int, inactive: int, due_s: float) -> None:
-        self._guard_timers.pop(pin, None)
-        pulse_end = self._pulse_due.get(pin)
-        if pulse_end is not None and pulse_end <= due_s:
-            return  # an F44 on this pin ends first in firmware time: a late loop woke us early
-        self.pins.write(pin, inactive, ValueMode.DIGITAL, "pin_guard", min(due_s, self.now_s()))
-
-    def _cancel_guards(self) -> None:
-        for timer in self._guard_timers.values():
-            timer.cancel()
-        self._guard_timers.clear()
-
-    async def _f42(self, command: ParsedCommand) -> int:
-        pin = self._pin_of(command)
-        if pin is None:
-            return ERROR_INVALID_COMMAND
-        mode = ValueMode.ANALOG if int(command.get("M")) == 1 else ValueMode.DIGITAL
-        self._emit(Report.of(R_PIN, q=command.q, P=pin, V=self.pins.read(pin, mode)))
+    async def _f42(self, command: FirmwareCommand) -> int:
+        pin, mode = int(command.get("P")), int(command.get("M"))
+        if 0 <= pin < 70 and mode in (0, 1):
+            self._emit(Report.of(R_PIN, q=self._q, P=pin, V=self.pins.read(pin, ValueMode(mode))))
         return ERROR_NONE
 
-    async def _f43(self, command: ParsedCommand) -> int:
-        pin = self._pin_of(command)
-        mode = int(command.get("M"))
-        if pin is None or mode not in (0, 1, 2):
-            return ERROR_INVALID_COMMAND
-        self.pins.set_mode(pin, PinMode(mode))
+    async def _f43(self, command: FirmwareCommand) -> int:
+        pin, mode = int(command.get("P")), int(command.get("M"))
+        if 0 <= pin < 70:
+            self.pins.set_mode(pin, PinMode(mode) if mode in (0, 1, 2) else PinMode.OUTPUT)
         return ERROR_NONE
 
-    async def _f44(self, command: ParsedCommand) -> int:
-        pin = self._pin_of(command)
-        if pin is None:
-            return ERROR_INVALID_COMMAND
-        mode = ValueMode.ANALOG if int(command.get("M")) == 1 else ValueMode.DIGITAL
-        self._write_pin(pin, int(command.get("V")), mode, "command")
-        until = self.now_s() + command.get("T") / 1000.0
-        self._pulse_due[pin] = until
-        try:
-            if await self._sleep_until(until):
-                return self._interrupt_code()
-        finally:
-            self._pulse_due.pop(pin, None)
-        # stamped with the firmware time it is due at: the event loop may wake late, which
-        # a high time scale would turn into firmware seconds the real board never loses
-        self._write_pin(pin, int(command.get("W")), mode, "command", at_s=until)
+    async def _f44(self, command: FirmwareCommand) -> int:
+        pin, mode = int(command.get("P")), int(command.get("M"))
+        self._write_pin(pin, int(command.get("V")), mode)
+        await self._sleep(command.get("T") / 1000.0)  # delay(): the input is not read
+        self._write_pin(pin, int(command.get("W")), mode)
         return ERROR_NONE
 
-    async def _f61(self, command: ParsedCommand) -> int:
+    async def _f61(self, command: FirmwareCommand) -> int:
         pin = int(command.get("P"))
         self.pins.set_servo(pin, int(command.get("V")), self.now_s())  # other pins: ignored
         return ERROR_NONE
 
-    async def _f81(self, command: ParsedCommand) -> int:
-        self._emit(self._end_stops(command.q))
+    async def _f81(self, command: FirmwareCommand) -> int:
+        self._emit_line("home")
+        self._emit(self._end_stops(self._q))
+        for pin in F81_PINS:
+            self._pin_value_report(pin, self._q)
         return ERROR_NONE
 
-    async def _f82(self, command: ParsedCommand) -> int:
-        self._emit(self._position_report(R_POSITION, command.q))
+    async def _f82(self, command: FirmwareCommand) -> int:
+        self._emit(self._position_report(R_POSITION, self._q))
         return ERROR_NONE
 
-    async def _f83(self, command: ParsedCommand) -> int:
-        self._emit(Report(R_VERSION, (), command.q, self.version))
+    async def _f83(self, command: FirmwareCommand) -> int:
+        self._emit(Report(R_VERSION, (), self._q, self.version))
         return ERROR_NONE
 
-    async def _f84(self, command: ParsedCommand) -> int:
+    async def _f84(self, command: FirmwareCommand) -> int:
+        said = []
         for index, letter in enumerate("XYZ"):
-            if int(command.get(letter)) == 1:
-                self._steps[index] = 0
+            if command.get(letter) == 1:
+                said.append(f"R99 Will zero {letter}")
+                self._pending_zero.add(index)
+        self._emit_line(f"{''.join(said)} Q{self._q}", R_DEBUG if said else None)
         return ERROR_NONE
 
 
@@ -1142,6 +1292,7 @@ class EmulatorOptions:
     version: str = DEFAULT_VERSION
     heartbeat_s: float = HEARTBEAT_S
     geometry: Geometry = field(default_factory=Geometry)
+    reset_on_open: bool = False
 
     def build(self) -> FirmwareEmulator:
         """A new emulator with these options."""
@@ -1150,4 +1301,5 @@ class EmulatorOptions:
             version=self.version,
             geometry=self.geometry,
             heartbeat_s=self.heartbeat_s,
+            reset_on_open=self.reset_on_open,
         )

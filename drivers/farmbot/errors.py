@@ -17,6 +17,8 @@ Hierarchy::
       ReplyLost                a command's final reply never came and could not be recovered
         MoveUnconfirmed        a move's reply was lost and the position does not confirm it
       EchoMismatch             the firmware read another line than the one sent (R08)
+      ZeroNotApplied           an F84 zero did not show in the position within its time
+      GaveUp                   a command outlasted its limit; the firmware was e-stopped
       UnsupportedFirmware      the version report is not one this driver speaks
       LimitError               a target outside the gantry's soft limits (nothing was sent)
       PositionUnknown          a move while the position is not established (home first)
@@ -125,6 +127,21 @@ class EchoMismatch(FarmbotError):
         super().__init__(message)
         self.sent = sent
         self.echoed = echoed
+
+
+class ZeroNotApplied(FarmbotError):
+    """`F84` was answered, but no position report showed the axes at 0 within the wait
+    (the firmware applies a zero only at its next idle report)."""
+
+
+class GaveUp(FarmbotError):
+    """A command (homing, a move) was still running past its limit: the link stopped the
+    firmware (`E`, then `@`) and saw it stop. `stopped` is False when it did not see that."""
+
+    def __init__(self, message: str, *, command: str, stopped: bool) -> None:
+        super().__init__(message)
+        self.command = command
+        self.stopped = stopped
 
 
 class UnsupportedFirmware(FarmbotError):

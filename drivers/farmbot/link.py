@@ -18,15 +18,24 @@ CONFIGURING; a lost port (USB unplugged) back to CONNECTING, with back-off. Eith
 position is marked unknown until the axes are homed again (`known_axes`).
 
 Commands: exactly one in flight, tagged with a rolling `Q` (1..999); the `R08` echo is
-checked; the reply timeout of a move follows from its length and the configured speeds
-(and is extended while the firmware reports `R04` busy). `R03` codes raise typed errors
-(errors.py). When a reply is lost, a move is never sent again: the position is queried
-and decides; reads and idempotent writes are sent once more after a probe. An echo that
-differs from the line sent fails the command (EchoMismatch); for a motion command the
-link sends `E` at once, since the firmware may be moving somewhere else.
+checked; the reply timeout of a move follows from its length and the configured speeds,
+and a move or a homing is waited for as long as the firmware keeps reporting on it (a
+homing within `homing_timeout_s`). `R03` codes raise typed errors (errors.py). When a
+reply is lost, a move is never sent again: the position is queried and decides; reads and
+idempotent writes are sent once more after a probe. An echo that differs from the line
+sent fails the command (EchoMismatch); for a motion command the link sends `E` at once,
+since the firmware may be moving somewhere else. When the link gives up on a command that
+is still running it first stops the firmware (`E`, then `@`) and waits to see it stop
+(GaveUp); a firmware that answers nothing any more gets no further command on that port.
 
-`emergency_stop()` writes `E` at once, bypassing the queue, from any state.
-Every line in and out is logged at DEBUG on the logger "drivers.farmbot.trace".
+The firmware reads its input only between commands and inside its movement loop, and
+throws away what came during any other command. So no command sent here blocks it for
+long (no multi-second `F44`), and `emergency_stop()` writes `E` at once, bypassing the
+queue, from any state, and again as soon as the command in flight ends, and then probes
+until the firmware says it is e-stopped (`R87`): the e-stop holds in every state.
+`F84` zeroes take effect only at the firmware's next idle report: `set_zero()` waits for
+it and checks the position. Every line in and out is logged at DEBUG on the logger
+"drivers.farmbot.trace".
 
 Moves are not public here: `gantry.Gantry` sends them, after checking its soft limits.
 """
@@ -49,7 +58,6 @@ import serial_asyncio_fast
 
 from drivers.farmbot import params as P
 from drivers.farmbot.codec import (
-    R_BUSY,
     R_DEBUG,
     R_DONE,
     R_ECHO,
@@ -71,6 +79,7 @@ from drivers.farmbot.codec import (
     Position,
     Report,
     decode_line,
+    is_plain_firmware_line,
     parse_report,
     position_of,
     split_lines,
@@ -82,12 +91,14 @@ from drivers.farmbot.errors import (
     FarmbotError,
     FirmwareReset,
     FirmwareUnresponsive,
+    GaveUp,
     InvalidCommand,
     LinkLost,
     MoveUnconfirmed,
     NotConfigured,
     ReplyLost,
     UnsupportedFirmware,
+    ZeroNotApplied,
     error_for_code,
 )
 from drivers.farmbot.motion import axis_profile, move_duration_s
@@ -98,6 +109,11 @@ log = logging.getLogger(__name__)
 trace = logging.getLogger("drivers.farmbot.trace")
 
 MOTION_CODES = frozenset({"G00", "G28", "F11", "F12", "F13", "F14", "F15", "F16"})
+HOMING_CODES = frozenset({"F11", "F12", "F13", "F14", "F15", "F16"})
+WRITABLE_PINS = range(1, 53)  # the firmware's F41 / F44 write pins 1-52 only
+MAX_PULSE_MS = 50  # an F44 longer than this would leave the firmware deaf to E too long
+ESTOP_PROBE = Command.make("F42", P=13, M=0)  # harmless when live, R87 when e-stopped
+INVALID_PARAMETER = "Error: invalid parameter id"
 BANNER_FIRST = "Serial connection started"
 BANNER_LAST = "ARDUINO STARTUP COMPLETE"
 ESTOP_ALLOWED = frozenset({"F09", "F20", "F21", "F22", "F81", "F82", "F83"})
@@ -124,6 +140,11 @@ class LinkConfig:
     `home_at_start` are the axes homed at every configuration, in that order (Z first
     lifts the tool before X and Y move). `time_scale` is the firmware clock's speed-up
     (1 for a board; an emulator's time scale otherwise): timeouts are divided by it.
+    `homing_timeout_s` (firmware s) bounds one homing (F11-F16), however long the firmware
+    keeps working on it; `idle_report_s` is the firmware's idle report period (the wait
+    for an F84 zero); `stop_timeout_s` how long to wait to see the firmware stop after
+    giving up on a command; `estop_retry_s` the period of `E` while an e-stop is not yet
+    confirmed and the firmware does not answer the probe.
     """
 
     port: str
@@ -139,6 +160,10 @@ class LinkConfig:
     move_factor: float = 1.5
     reconnect_min_s: float = 0.2
     reconnect_max_s: float = 30.0
+    homing_timeout_s: float = 300.0
+    idle_report_s: float = 5.0
+    stop_timeout_s: float = 2.0
+    estop_retry_s: float = 0.5
 
     def __post_init__(self) -> None:
         for axis in self.home_at_start:
@@ -146,6 +171,10 @@ class LinkConfig:
                 raise ValueError(f"home_at_start: not an axis: {axis!r}")
         if self.time_scale <= 0:
             raise ValueError("time_scale must be > 0")
+        for name in ("homing_timeout_s", "idle_report_s", "stop_timeout_s", "estop_retry_s",
+                     "command_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
         normalized = {P.param_id(key): int(value) for key, value in self.parameters.items()}
         object.__setattr__(self, "parameters", normalized)  # ids, whatever the keys were
 
@@ -185,13 +214,20 @@ class _Transaction:
     q: int
     future: asyncio.Future[list[Report]]
     deadline: float
-    busy_extension_s: float
+    busy_extension_s: float  # a line from the firmware meanwhile moves the deadline this far
     hard_deadline: float
     reports: list[Report] = field(default_factory=list)
     started: bool = False
     echo: str | None = None
     echo_error: EchoMismatch | None = None
     timeout_axis: str | None = None
+    invalid_parameter: bool = False
+    last_line_t: float = 0.0  # loop time of its last report
+    idle_seen: bool = False  # an idle report came after its echo: it is over
+
+    @property
+    def code(self) -> str:
+        return self.line.split(" ", 1)[0]
 
 
 class _Protocol(asyncio.Protocol):
@@ -245,7 +281,10 @@ class FarmbotLink:
         self._any_line = asyncio.Event()
         self._trouble: asyncio.Future[str] | None = None
         self._estop_latched = False
+        self._estop_confirmed = False  # R87 seen since the e-stop was asked for
         self._estop_generation = 0
+        self._estop_task: asyncio.Task[None] | None = None
+        self._dead_session: int | None = None  # unresponsive: no command on this port
         self._supervisor: asyncio.Task[None] | None = None
         self._was_ready = False
         self._closing = False
@@ -285,6 +324,11 @@ class FarmbotLink:
     def estop_latched(self) -> bool:
         """Whether an e-stop is in force (requested here or reported) until unlock()."""
         return self._estop_latched
+
+    @property
+    def estop_confirmed(self) -> bool:
+        """Whether the firmware has said it is e-stopped (R87) since the e-stop began."""
+        return self._estop_latched and self._estop_confirmed
 
     def add_state_listener(self, listener: Callable[[LinkState], None]) -> Callable[[], None]:
         """Call `listener(state)` at every state change; returns the function that removes it."""
@@ -328,13 +372,25 @@ class FarmbotLink:
                 await asyncio.wait_for(changed.wait(), remaining)
 
     async def close(self) -> None:
-        """Close the port and stop reconnecting. Idempotent."""
+        """Close the port and stop reconnecting. Idempotent.
+
+        A move or a homing still running is stopped first (`E`, `@`), and the port is closed
+        once the firmware shows it stopped (or after `stop_timeout_s`).
+        """
+        tx = self._tx
+        if (tx is not None and tx.code in MOTION_CODES and not tx.future.done()
+                and self._transport is not None and not self._closing):
+            log.warning("closing %s during %r: stopping the firmware first", self._path, tx.line)
+            with contextlib.suppress(LinkLost):
+                self.emergency_stop()
+            await self._await_stop(tx)
         self._closing = True
-        task, self._supervisor = self._supervisor, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        for task in (self._supervisor, self._estop_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        self._supervisor = self._estop_task = None
         self._drop_transport()
         self._set_state(LinkState.CLOSED)
 
@@ -350,25 +406,82 @@ class FarmbotLink:
     def emergency_stop(self) -> None:
         """Write `E` now, ahead of anything queued, whatever the state.
 
-        The e-stop stays in force (and is sent again after a reconnect or reset) until
-        unlock(). Raises LinkLost when no port is open: the `E` could not be delivered now.
-        Call it in the link's event loop; from another thread, through
-        `loop.call_soon_threadsafe(link.emergency_stop)`.
+        The firmware acts on `E` at once when idle or stepping, but loses it during any
+        other command; so until it reports `R87`, `E` is written again the moment the
+        command in flight ends, and a harmless probe (`F42`, refused with `R87` when
+        e-stopped) checks that it took. The e-stop stays in force (and is sent again after
+        a reconnect or reset) until unlock(). Raises LinkLost when no port is open: the `E`
+        could not be delivered now. Call it in the link's event loop; from another thread,
+        through `loop.call_soon_threadsafe(link.emergency_stop)`.
         """
+        if not self._estop_latched:
+            self._estop_confirmed = False
         self._estop_latched = True
         self._estop_generation += 1
         if self._state == LinkState.READY:
             self._set_state(LinkState.ESTOPPED)
-        if not self._write_raw(b"E"):
+        sent = self._write_raw(b"E")
+        self._enforce_estop()
+        if not sent:
             log.critical("emergency stop requested while %s is not open: it will be sent "
                          "as soon as the port is back", self._path)
             raise LinkLost(f"{self._path} is not open: the e-stop could not be sent now")
         log.warning("emergency stop sent")
 
     def abort(self) -> None:
-        """Write `@` now: the firmware aborts the move in progress (it fails with MoveAborted)."""
+        """Write `@` now: the firmware aborts the move in progress (it fails with
+        MoveAborted). Outside a move the firmware would read `@` as part of the next
+        command line, so then nothing is written."""
+        tx = self._tx
+        if tx is None or tx.code not in MOTION_CODES or tx.future.done():
+            log.info("abort: no move in flight, nothing to abort")
+            return
         if not self._write_raw(b"@"):
             raise LinkLost(f"{self._path} is not open")
+
+    def _enforce_estop(self) -> None:
+        """Start the task that holds the e-stop until the firmware confirms it."""
+        if self._closing or (self._estop_task is not None and not self._estop_task.done()):
+            return
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return  # no loop (a synchronous caller): E was written, R00 will resend it
+        self._estop_task = loop.create_task(self._hold_estop(), name="farmbot-estop")
+
+    async def _hold_estop(self) -> None:
+        """Until R87: E again (after the command in flight), then the probe."""
+        loop = asyncio.get_running_loop()
+        tries = 0
+        while self._estop_latched and not self._estop_confirmed and not self._closing:
+            if self._transport is None or self._state not in (LinkState.READY,
+                                                              LinkState.ESTOPPED):
+                await asyncio.sleep(self.config.estop_retry_s)  # E is sent again on open
+                continue
+            tries += 1
+            started = loop.time()
+            async with self._lock:
+                if self._estop_confirmed or not self._estop_latched:
+                    return
+                self._write_raw(b"E")
+                answered = False
+                try:
+                    await self._exchange(ESTOP_PROBE, self.config.command_timeout_s)
+                    answered = True
+                except EmergencyStopped:
+                    self._estop_confirmed = True
+                except (_NoReply, FarmbotError) as exc:
+                    log.warning("e-stop not confirmed yet (%s): sending E again", exc)
+            if self._estop_confirmed:
+                log.info("the firmware confirms the e-stop (R87)")
+                return
+            if answered:
+                log.error("the firmware is not e-stopped after E (it was busy): E again")
+            if tries % 20 == 0:
+                log.critical("the e-stop is still not confirmed after %d tries", tries)
+            if not answered or tries % 3 == 0:
+                await asyncio.sleep(max(0.0, self.config.estop_retry_s
+                                        - (loop.time() - started)))
 
     async def unlock(self) -> None:
         """Clear the e-stop (F09, after the command in flight). Moves are allowed again.
@@ -381,6 +494,7 @@ class FarmbotLink:
             self._write_raw(b"E")
             raise EmergencyStopped("an e-stop came while unlocking: still e-stopped", code=1)
         self._estop_latched = False
+        self._estop_confirmed = False
         if self._state == LinkState.ESTOPPED:
             self._set_state(LinkState.READY)
         log.info("e-stop cleared")
@@ -449,8 +563,8 @@ class FarmbotLink:
         return await self._query(Command.make("F42", P=pin, M=int(mode)), pick)
 
     async def write_pin(self, pin: int, value: int, mode: ValueMode = ValueMode.DIGITAL) -> None:
-        """F41: drive the pin, 0/1 digital or 0-255 PWM."""
-        check_pin(pin)
+        """F41: drive the pin (1-52: the firmware ignores others), 0/1 digital or 0-255 PWM."""
+        _check_writable(pin)
         _check_pin_value(value, mode)
         await self._run(Command.make("F41", P=pin, V=int(value), M=int(mode)), kind="write")
 
@@ -467,12 +581,17 @@ class FarmbotLink:
         duration_ms: int,
         mode: ValueMode = ValueMode.DIGITAL,
     ) -> None:
-        """F44: write `value`, wait `duration_ms` (firmware ms), write `then`. Never resent."""
-        check_pin(pin)
+        """F44: write `value`, wait `duration_ms` (firmware ms), write `then`. Never resent.
+
+        The firmware reads no input while it waits, so an `E` sent meanwhile is lost: only
+        pulses up to MAX_PULSE_MS are allowed; time longer ones with two write_pin() calls.
+        """
+        _check_writable(pin)
         _check_pin_value(value, mode)
         _check_pin_value(then, mode)
-        if duration_ms < 0:
-            raise ValueError("duration_ms must be >= 0")
+        if not 0 <= duration_ms <= MAX_PULSE_MS:
+            raise ValueError(f"pulse of {duration_ms} ms: the firmware is deaf to E while it "
+                             f"waits, so pulses are 0-{MAX_PULSE_MS} ms; write on, then off")
         command = Command.make("F44", P=pin, V=int(value), W=int(then), T=int(duration_ms),
                                M=int(mode))
         timeout_s = duration_ms / 1000 / self.config.time_scale + self.config.command_timeout_s
@@ -491,14 +610,51 @@ class FarmbotLink:
         await self._find_home(axis, internal=False)
 
     async def set_zero(self, axes: Iterable[str]) -> None:
-        """F84: declare the current position of `axes` to be 0 (they count as established)."""
+        """F84: declare the current position of `axes` to be 0; they count as established
+        once a position report shows them at 0.
+
+        The firmware applies the zero only at its next idle report, which comes
+        `idle_report_s` after the last byte it read: nothing is sent meanwhile (a move then
+        would start from the old origin). ZeroNotApplied when no report shows the zero.
+        """
         chosen = set(axes)
         if not chosen <= set(AXES):
             raise ValueError(f"not axes: {sorted(chosen - set(AXES))}")
+        if not chosen:
+            return
         command = Command.make("F84", **{a.upper(): int(a in chosen) for a in AXES})
-        await self._run(command, kind="write")
-        self._known |= chosen
-        await self.get_position()
+        loop = asyncio.get_running_loop()
+        wait_s = self.config.idle_report_s * 1.5 / self.config.time_scale \
+            + self.config.command_timeout_s
+        async with self._lock:
+            self._check_usable(command.code, False, self._session)
+            for axis in chosen:
+                self._known.discard(axis)
+            stored: asyncio.Future[Position] = loop.create_future()
+
+            def on_report(report: Report) -> None:
+                if report.code == R_POSITION and report.q in (None, 0) and not stored.done():
+                    with contextlib.suppress(CodecError):
+                        stored.set_result(position_of(report))
+
+            remove = self.add_report_listener(on_report)
+            try:
+                await self._exchange(command, self.config.command_timeout_s)
+                # the idle report's R82 is printed after the position was stored
+                position = await asyncio.wait_for(stored, wait_s)
+            except (TimeoutError, _NoReply):
+                raise ZeroNotApplied(
+                    f"F84 {''.join(sorted(chosen)).upper()}: no idle report showed the zero "
+                    f"within {wait_s:.1f} s; the axes stay unknown (home them)") from None
+            finally:
+                remove()
+            values = dict(zip(AXES, position.as_tuple(), strict=True))
+            off = {a: values[a] for a in chosen if abs(values[a]) > 0.005}
+            if off:
+                raise ZeroNotApplied(
+                    f"F84: the firmware reports {', '.join(f'{a}={v:.2f}' for a, v in off.items())}"
+                    " mm after the zero; the axes stay unknown (home them)")
+            self._known |= chosen
 
     async def _move_abs(
         self, x_mm: float, y_mm: float, z_mm: float, *, speed_pct: float = 100.0
@@ -517,7 +673,8 @@ class FarmbotLink:
                 items[letter] = max(1, round(top * speed_pct / 100))
         command = Command.make("G00", **items)
         timeout_s = self._move_timeout_s(target, speed_pct)
-        reports = await self._run(command, kind="move", timeout_s=timeout_s, target=target)
+        reports = await self._run(command, kind="move", timeout_s=timeout_s, target=target,
+                                  limit_s=self._max_axis_timeout_s() + self.config.move_margin_s)
         return self._position_in(reports)
 
     # -- internals: command exchange ---------------------------------------------------------
@@ -551,6 +708,7 @@ class FarmbotLink:
         target: tuple[float, float, float] | None = None,
         internal: bool = False,
         session: int | None = None,
+        limit_s: float | None = None,
     ) -> list[Report]:
         """Send `command` as the one command in flight and return its tagged reports.
 
@@ -563,24 +721,31 @@ class FarmbotLink:
         async with self._lock:
             self._check_usable(command.code, internal, session)
             try:
-                return await self._exchange(command, timeout_s)
+                return await self._exchange(command, timeout_s, limit_s)
             except _NoReply as lost:
                 self.stats.lost_replies += 1
                 return await self._recover(command, kind, lost.tx, timeout_s, target)
 
-    async def _exchange(self, command: Command, timeout_s: float) -> list[Report]:
+    async def _exchange(self, command: Command, timeout_s: float,
+                        limit_s: float | None = None) -> list[Report]:
+        """Send `command` and wait for its final reply within `timeout_s`; with `limit_s`
+        (a move, a homing) every line the firmware prints meanwhile moves the deadline, up
+        to `limit_s` after sending. _NoReply when the deadline passes."""
+        if self._dead_session is not None and self._dead_session == self._session:
+            raise FirmwareUnresponsive(f"{self._path}: the firmware stopped answering; no "
+                                       f"command is sent to it until it is reconnected")
         loop = asyncio.get_running_loop()
         q = self._next_q()
         tagged = command.tagged(q)
         line = tagged.encode()
         now = loop.time()
-        if command.code == "G00":
+        if limit_s is not None:
             extension = max(self.config.command_timeout_s, 1.0 / self.config.time_scale)
-            hard = now + self._max_axis_timeout_s() + self.config.move_margin_s
+            hard = now + max(limit_s, timeout_s)
         else:
             extension, hard = 0.0, now + timeout_s
-        tx = _Transaction(line, q, loop.create_future(), now + timeout_s, extension,
-                          max(hard, now + timeout_s))
+        tx = _Transaction(line, q, loop.create_future(), now + timeout_s, extension, hard,
+                          last_line_t=now)
         self._tx = tx
         try:
             if not self._write_raw(tagged.to_bytes(), line):
@@ -612,15 +777,21 @@ class FarmbotLink:
         target: tuple[float, float, float] | None,
     ) -> list[Report]:
         """Decide what happened to a command whose final reply never came."""
+        loop = asyncio.get_running_loop()
         log.warning("no reply to %r (got: %s)", tx.line,
                     " ".join(r.name for r in tx.reports) or "nothing")
-        if kind == "home" and any(R_HOMED_X <= r.code <= R_HOMED_X + 2 for r in tx.reports):
-            log.warning("%s: the homing report arrived, so homing finished", tx.line)
-            return tx.reports
         if kind in ("move", "home"):
+            if not tx.idle_seen and loop.time() - tx.last_line_t < tx.busy_extension_s:
+                # still reporting at its limit: it is working, and would drop a probe
+                raise await self._give_up(tx, f"{tx.line!r} still running after its limit")
             position = await self._probe_position()
             if position is None:
-                raise self._unresponsive(tx.line)
+                raise await self._give_up(tx, f"no reply to {tx.line!r}, nor to a probe")
+            if kind == "home" and any(R_HOMED_X <= r.code <= R_HOMED_X + 2
+                                      for r in tx.reports):
+                log.warning("%s: the firmware is idle and its last homing move found home",
+                            tx.line)
+                return tx.reports
             if kind == "move" and target is not None and self.reached(position, target):
                 log.warning("%s: reply lost, but the position %s confirms the move", tx.line,
                             position)
@@ -631,7 +802,7 @@ class FarmbotLink:
                 target_mm=target, position_mm=position.as_tuple(),
             )
         if not await self._probe_alive():
-            raise self._unresponsive(tx.line)
+            raise await self._give_up(tx, f"no reply to {tx.line!r}, nor to a probe")
         if kind in ("query", "write"):
             log.warning("sending %s again (it is safe to repeat)", command.code)
             try:
@@ -640,9 +811,53 @@ class FarmbotLink:
                 raise ReplyLost(f"no reply to {again.tx.line!r}, twice") from None
         raise ReplyLost(f"no reply to {tx.line!r}; it is not safe to send it again")
 
+    async def _give_up(self, tx: _Transaction, why: str) -> FarmbotError:
+        """Stop the firmware (`E`, then `@`) before giving up on `tx`, and see it stop: the
+        GaveUp to raise, or FirmwareUnresponsive (no command is sent any more) when no sign
+        of a stop came within `stop_timeout_s`."""
+        log.error("%s: stopping the firmware (E, @) before giving up", why)
+        with contextlib.suppress(LinkLost):
+            self.emergency_stop()
+        if tx.code in MOTION_CODES:
+            self._write_raw(b"@")
+        stopped = await self._await_stop(tx)
+        if stopped:
+            # a stray '@' would start the next line: a lone LF ends it harmlessly
+            self._write_raw(b"\n")
+            return GaveUp(f"{why}: the firmware was stopped and is e-stopped (unlock to go "
+                          f"on)", command=tx.line, stopped=True)
+        log.critical("%s: the firmware showed no sign of stopping within %.1f s", why,
+                     self.config.stop_timeout_s)
+        return self._unresponsive(tx.line)
+
+    async def _await_stop(self, tx: _Transaction) -> bool:
+        """Wait up to `stop_timeout_s` for a sign that the firmware stopped: `tx` ended, or
+        it said it is e-stopped (R87)."""
+        loop = asyncio.get_running_loop()
+        if tx.future.done():
+            tx.future = loop.create_future()  # follow its reports again
+        if self._tx is None:
+            self._tx = tx
+        deadline = loop.time() + self.config.stop_timeout_s
+        try:
+            while loop.time() < deadline:
+                if tx.future.done() or self._estop_confirmed:
+                    return True
+                if self._transport is None:
+                    return False
+                await asyncio.sleep(0.005)
+            return False
+        finally:
+            if self._tx is tx:
+                self._tx = None
+            if tx.future.done() and not tx.future.cancelled():
+                tx.future.exception()
+            tx.future.cancel()
+
     def _unresponsive(self, line: str) -> FirmwareUnresponsive:
         exc = FirmwareUnresponsive(f"the firmware does not answer (after {line!r})")
         self.last_error = exc
+        self._dead_session = self._session
         self._signal_trouble("unresponsive")
         return exc
 
@@ -714,12 +929,11 @@ class FarmbotLink:
         if axis not in AXES:
             raise ValueError(f"not an axis: {axis!r}")
         code = ("F11", "F12", "F13")[AXES.index(axis)]
-        firmware_s = self._values[P.axis_param(P.TIMEOUT_X, axis)]
-        timeout_s = (firmware_s * 1.1 + 1.0) / self.config.time_scale
-        timeout_s += self.config.move_margin_s
         self._known.discard(axis)
-        await self._run(Command(code), kind="home", timeout_s=timeout_s, internal=internal,
-                        session=session)
+        # as long as the firmware keeps reporting, within the configured limit
+        await self._run(Command(code), kind="home", timeout_s=self.config.command_timeout_s,
+                        internal=internal, session=session,
+                        limit_s=self.config.homing_timeout_s / self.config.time_scale)
         self._known.add(axis)
         if self._position is not None:
             values = list(self._position.as_tuple())
@@ -752,6 +966,8 @@ class FarmbotLink:
         try:
             text = decode_line(raw)
             trace.debug("[%10.3f] << %s", self._clock(), text)
+            if is_plain_firmware_line(text):
+                return  # F81's "home", the empty line after R09, F84's bare tag
             report = parse_report(text)
         except CodecError as exc:
             trace.debug("[%10.3f] << %r", self._clock(), raw)
@@ -770,7 +986,12 @@ class FarmbotLink:
 
     def _on_report(self, report: Report) -> None:
         code = report.code
+        tx = self._tx
+        if tx is not None and not tx.future.done():
+            self._follow(tx, report)
         if code == R_DEBUG:
+            if tx is not None and report.text == INVALID_PARAMETER:
+                tx.invalid_parameter = True
             if report.text == BANNER_FIRST:
                 self._banner_started()
             elif report.text == BANNER_LAST:
@@ -782,7 +1003,9 @@ class FarmbotLink:
         if code == R_POSITION:
             with contextlib.suppress(CodecError):
                 self._position = position_of(report)
-        tx = self._tx
+        if tx is not None and R_TIMEOUT_X <= code <= R_TIMEOUT_X + 2 and report.q is None:
+            tx.timeout_axis = AXES[code - R_TIMEOUT_X]  # the firmware prints them untagged
+            return
         if tx is not None and code == R_ECHO:
             tx.echo = report.text
             if report.text != tx.line and tx.echo_error is None:
@@ -795,11 +1018,29 @@ class FarmbotLink:
             return
         if code == R_IDLE and self._estop_latched and self._configured:
             log.warning("the firmware is not e-stopped although it should be: sending E again")
+            self._estop_confirmed = False
             self._write_raw(b"E")
+            self._enforce_estop()
         elif code == R_ESTOPPED:
             self._firmware_estopped()
         elif code == R_NOT_CONFIGURED and self._configured:
             self._firmware_reset("R88: the firmware lost its configuration")
+
+    def _follow(self, tx: _Transaction, report: Report) -> None:
+        """What a report says of the command in flight: it works on it (its tagged reports,
+        and R99 / R71-R73, which carry no tag), or it is idle (an idle report after the
+        echo: the command ended and its final reply was lost)."""
+        code = report.code
+        now = asyncio.get_running_loop().time()
+        if report.q == tx.q or (report.q is None and (
+                code == R_DEBUG or R_TIMEOUT_X <= code <= R_TIMEOUT_X + 2)):
+            tx.last_line_t = now
+            if tx.busy_extension_s:
+                tx.deadline = min(max(tx.deadline, now + tx.busy_extension_s),
+                                  tx.hard_deadline)
+        elif code in (R_IDLE, R_ESTOPPED) and tx.echo is not None:
+            tx.idle_seen = True
+            tx.deadline = now  # no need to wait longer for a reply that was lost
 
     def _echo_mismatch(self, tx: _Transaction, echoed: str) -> None:
         """The firmware read another line than the one sent: stop it if it may move."""
@@ -820,14 +1061,16 @@ class FarmbotLink:
         code = report.code
         if tx.future.done():
             return
+        if code in (R_DONE, R_ERROR, R_INVALID, R_NOT_CONFIGURED):
+            self._estop_after_command(tx, code)
         if code == R_STARTED:
             tx.started = True
-        elif code == R_BUSY and tx.busy_extension_s:
-            loop = asyncio.get_running_loop()
-            tx.deadline = min(max(tx.deadline, loop.time() + tx.busy_extension_s),
-                              tx.hard_deadline)
         elif R_TIMEOUT_X <= code <= R_TIMEOUT_X + 2:
             tx.timeout_axis = AXES[code - R_TIMEOUT_X]
+        elif code == R_DONE and tx.invalid_parameter:
+            tx.future.set_exception(InvalidCommand(
+                f"{tx.line!r}: the firmware does not know this parameter id", code=14,
+                command=tx.line))
         elif code == R_DONE:
             tx.future.set_result(tx.reports)
         elif code == R_ERROR:
@@ -850,10 +1093,19 @@ class FarmbotLink:
                     f"{tx.line!r} refused: the firmware is e-stopped (R87)", code=1,
                     command=tx.line))
 
+    def _estop_after_command(self, tx: _Transaction, code: int) -> None:
+        """A command ended (or was refused): the firmware reads its input again, so an e-stop
+        that is not confirmed yet gets its `E` now (one sent meanwhile may have been lost)."""
+        if self._estop_latched and not self._estop_confirmed and code != R_ESTOPPED:
+            trace.debug("e-stop not confirmed: E again after %s", tx.line)
+            self._write_raw(b"E")
+
     def _firmware_estopped(self) -> None:
         if not self._estop_latched:
             log.warning("the firmware reports an emergency stop")
+            self._estop_generation += 1
         self._estop_latched = True
+        self._estop_confirmed = True
         if self._state == LinkState.READY:
             self._set_state(LinkState.ESTOPPED)
 
@@ -1098,6 +1350,13 @@ class FarmbotLink:
                 self.last_error = exc
                 log.error("homing %s at start failed: %s (position stays unknown)", axis, exc)
                 return
+
+
+def _check_writable(pin: int) -> None:
+    check_pin(pin)
+    if pin not in WRITABLE_PINS:
+        raise ValueError(f"the firmware writes only pins {WRITABLE_PINS.start}-"
+                         f"{WRITABLE_PINS.stop - 1}: a write to pin {pin} would be ignored")
 
 
 def _check_pin_value(value: int, mode: ValueMode) -> None:

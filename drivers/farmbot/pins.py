@@ -212,13 +212,16 @@ class PinBank:
         self._notify_servo(ServoMove(pin, angle_deg, now_s))
         return True
 
-    def emergency_stop(self, now_s: float) -> list[int]:
-        """Set every written pin to 0 and detach the servos; returns the pins set to 0."""
-        reset = self.written_pins()
-        for pin in reset:
+    def emergency_stop(self, now_s: float) -> list[tuple[int, ValueMode]]:
+        """Set every written pin to 0 and detach the servos; returns the pins set to 0 with
+        the mode they were written in, digital ones first (the order the firmware resets
+        them in)."""
+        reset = sorted(((n, p.value_mode) for n, p in enumerate(self._pins) if p.written),
+                       key=lambda item: (item[1], item[0]))
+        for pin, mode in reset:
             state = self._pins[pin]
             state.value, state.written = 0, False
-            self._notify_write(PinWrite(pin, 0, state.value_mode, "emergency_stop", now_s))
+            self._notify_write(PinWrite(pin, 0, mode, "emergency_stop", now_s))
         self._detach_servos(now_s)
         return reset
 

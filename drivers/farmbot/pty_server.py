@@ -9,6 +9,10 @@ while nobody reads is lost once the kernel's buffer is full, as it would be on a
 slave, which `unplug()` removes and `replug()` points at a new pty. That is how tests pull
 the USB cable out and plug it in again.
 
+Every open of the slave by a host is seen (inotify, Linux) and told to the emulator
+(`FirmwareEmulator.host_opened()`), which reboots when it models a Mega's DTR auto-reset
+(`reset_on_open`).
+
 Example::
 
     async with PtyServer(FirmwareEmulator(time_scale=100)) as server:
@@ -20,8 +24,11 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import ctypes
 import logging
 import os
+import struct
+import sys
 import threading
 import tty
 from collections.abc import Callable
@@ -33,6 +40,61 @@ from drivers.farmbot.emulator import FirmwareEmulator
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 READ_CHUNK = 4096
+IN_OPEN = 0x20
+_EVENT = struct.Struct("iIII")  # wd, mask, cookie, len (then len bytes of name)
+
+
+class OpenWatch:
+    """Calls `on_open()` each time a process opens the file at `path` (Linux inotify).
+
+    On other systems it watches nothing (`active` is False)."""
+
+    def __init__(self, path: str, on_open: Callable[[], None],
+                 loop: asyncio.AbstractEventLoop) -> None:
+        self._on_open = on_open
+        self._loop = loop
+        self._fd: int | None = None
+        if not sys.platform.startswith("linux"):
+            return
+        libc = ctypes.CDLL(None, use_errno=True)
+        fd = libc.inotify_init1(os.O_NONBLOCK | os.O_CLOEXEC)
+        if fd < 0:
+            log.warning("inotify unavailable (errno %d): opens of %s are not seen",
+                        ctypes.get_errno(), path)
+            return
+        if libc.inotify_add_watch(fd, os.fsencode(path), IN_OPEN) < 0:
+            log.warning("cannot watch %s (errno %d): its opens are not seen", path,
+                        ctypes.get_errno())
+            os.close(fd)
+            return
+        self._fd = fd
+        loop.add_reader(fd, self._readable)
+
+    @property
+    def active(self) -> bool:
+        """Whether opens are being watched."""
+        return self._fd is not None
+
+    def _readable(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            data = os.read(self._fd, READ_CHUNK)
+        except (BlockingIOError, InterruptedError):
+            return
+        offset = 0
+        while offset + _EVENT.size <= len(data):
+            _, mask, _, length = _EVENT.unpack_from(data, offset)
+            offset += _EVENT.size + length
+            if mask & IN_OPEN:
+                self._on_open()
+
+    def close(self) -> None:
+        """Stop watching."""
+        if self._fd is not None:
+            self._loop.remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = None
 
 
 class PtyServer:
@@ -46,6 +108,7 @@ class PtyServer:
         self._master: int | None = None
         self._slave: int | None = None
         self._device: str | None = None
+        self._opens: OpenWatch | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._started = False
         self.bytes_dropped = 0
@@ -95,6 +158,9 @@ class PtyServer:
             return
         assert self._loop is not None
         self._loop.remove_reader(self._master)
+        if self._opens is not None:
+            self._opens.close()
+            self._opens = None
         for fd in (self._master, self._slave):
             if fd is not None:
                 with contextlib.suppress(OSError):
@@ -125,6 +191,7 @@ class PtyServer:
         self._master, self._slave = master, slave
         self._device = os.ttyname(slave)
         self._loop.add_reader(master, self._readable)
+        self._opens = OpenWatch(self._device, self.emulator.host_opened, self._loop)
         if self.link_path is not None:
             tmp = self.link_path.with_name(self.link_path.name + ".new")
             with contextlib.suppress(FileNotFoundError):

@@ -145,6 +145,8 @@ class Bench:
             "move_margin_s": 1.0,
             "reconnect_min_s": 0.05,
             "reconnect_max_s": 0.2,
+            "stop_timeout_s": 0.3,
+            "estop_retry_s": 0.05,
         }
         options.update(overrides)
         return LinkConfig(self.port, **options)  # type: ignore[arg-type]

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import AsyncIterator
 
 import pytest
 
 from drivers.farmbot import params as P
 from drivers.farmbot.codec import CodecError, parse_report
 from drivers.farmbot.emulator import FirmwareEmulator, Geometry
-from drivers.farmbot.pins import PinWrite, ServoMove, ValueMode
+from drivers.farmbot.pins import PinMode, PinWrite, ServoMove, ValueMode
 
 from .conftest import TIME_SCALE, TranscriptLine, Wire, booted, configured
 
@@ -113,17 +114,43 @@ async def test_commands_allowed_while_e_stopped(wire: Wire) -> None:
     assert (await wire.command("F09 Q40"))[-1] == "R02 Q40"
 
 
-@pytest.mark.parametrize("line", ["F23 Q3", "F31 P1 Q3", "F32 Q3", "G01 X1 Q3", "F99 Q3"])
-async def test_unimplemented_commands_get_r09(wire: Wire, line: str) -> None:
+@pytest.mark.parametrize("line", ["F23 Q3", "F99 Q3", "F1 Q3"])
+async def test_unknown_codes_get_r09_with_their_tag(wire: Wire, line: str) -> None:
     assert await wire.command(line) == [f"R08 *{line}*", "R09 Q3"]
 
 
-async def test_garbage_line_gets_r09(wire: Wire) -> None:
-    assert await wire.command("JUNK") == ["R08 *JUNK*", "R09 Q0"]
+@pytest.mark.parametrize("line", ["F31 P1 Q14", "F32 Q14", "G01 X1 Q14"])
+async def test_codes_without_a_handler_say_so(wire: Wire, line: str) -> None:
+    await configured(wire)
+    mark = wire.mark()
+    wire.emulator.feed(line.encode() + b"\n")
+    lines = await wire.until(lambda x: "" in x, since=mark)
+    assert lines == [f"R08 *{line}*", "R09 Q14", "R99 handler == NULL", ""]
+
+
+async def test_g01_before_the_configuration_is_refused_as_a_move(wire: Wire) -> None:
+    assert await wire.command("G01 X1 Q3") == ["R08 *G01 X1 Q3*", "R88 Q3"]
+
+
+async def answer(wire: Wire, line: str, count: int = 2) -> list[str]:
+    """The first `count` lines the emulator sends after `line` (LF added)."""
+    mark = wire.mark()
+    wire.emulator.feed(line.encode("ascii") + b"\n")
+    return await wire.until(lambda x: len(x) >= count, since=mark)
+
+
+@pytest.mark.parametrize("line", ["JUNK", "xyz Q12"])
+async def test_garbage_line_gets_r09_untagged(wire: Wire, line: str) -> None:
+    assert await answer(wire, line) == [f"R08 *{line}*", "R09 Q0"]
 
 
 async def test_an_e_anywhere_in_the_input_is_an_emergency_stop(wire: Wire) -> None:
-    assert await wire.command("HELLO") == ["R08 *HLLO*", "R09 Q0"]
+    assert await answer(wire, "HELLO") == ["R08 *HLLO*", "R87 Q0"]
+    assert wire.emulator.estopped
+
+
+async def test_a_lowercase_e_stops_too_and_leaves_the_echo(wire: Wire) -> None:
+    assert await answer(wire, "help Q68") == ["R08 *hlp Q68*", "R87 Q0"]
     assert wire.emulator.estopped
 
 
@@ -131,10 +158,10 @@ async def test_cr_ends_up_inside_the_echo(wire: Wire) -> None:
     assert (await wire.command("F83\r"))[0] == "R08 *F83\r*"
 
 
-async def test_long_input_is_cut_at_100_characters_and_executed(wire: Wire) -> None:
+async def test_long_input_is_cut_at_99_characters_and_executed(wire: Wire) -> None:
     line = "F82 " + "S1 " * 40
-    lines = await wire.command(line[:100])
-    assert lines[0] == f"R08 *{line[:100]}*"
+    lines = await wire.command(line[:99])  # no LF: the cut ends the line
+    assert lines[0] == f"R08 *{line[:99]}*"
     assert lines[-1] == "R02 Q0"
 
 
@@ -170,7 +197,12 @@ async def test_homing_through_the_encoder_finds_the_physical_home(wire: Wire) ->
     assert wire.emulator.physical_position_mm[0] == pytest.approx(30.0)
     await configured(wire, {P.ENCODER_ENABLED_X: 1})
     lines = await wire.command("F11 Q3")
-    assert lines[-2:] == ["R11 Q3", "R02 Q3"]
+    displaced = [x for x in lines if x.startswith("R99 homing displaced")]
+    # home was 30 mm off: the first round is displaced too far, then three good rounds
+    assert displaced[0] == "R99 homing displaced X 157 / 31 Y 0 / 0 Z 0 / 0"
+    assert displaced[1:] == ["R99 homing displaced X 7 / 1 Y 0 / 0 Z 0 / 0"] * 3
+    assert lines.count("R11 Q3") == 4  # each homing move that found home
+    assert lines[-3:] == ["R11 Q3", displaced[-1], "R02 Q3"]
     assert wire.emulator.physical_position_mm[0] == pytest.approx(0.0)
     assert wire.emulator.position_mm[0] == 0.0
 
@@ -178,15 +210,36 @@ async def test_homing_through_the_encoder_finds_the_physical_home(wire: Wire) ->
 async def test_homing_with_end_stops(wire: Wire) -> None:
     await configured(wire, {P.ENABLE_ENDPOINTS_X + 2: 1})
     await wire.command("G00 X0 Y0 Z-10 Q2")
-    assert (await wire.command("F81 Q3"))[2] == "R81 XA1 XB1 YA1 YB1 ZA0 ZB0 Q3"
-    assert (await wire.command("F13 Q4"))[-2:] == ["R13 Q4", "R02 Q4"]
-    assert (await wire.command("F81 Q5"))[2] == "R81 XA1 XB1 YA1 YB1 ZA1 ZB0 Q5"
+    assert (await wire.command("F81 Q3"))[3] == "R81 XA1 XB1 YA1 YB1 ZA0 ZB0 Q3"
+    lines = await wire.command("F13 Q4")
+    assert lines.count("R13 Q4") == 4  # the first homing move, then three good rounds
+    assert lines[-1] == "R02 Q4"
+    assert (await wire.command("F81 Q5"))[3] == "R81 XA1 XB1 YA1 YB1 ZA1 ZB0 Q5"
 
 
-async def test_homing_without_encoder_or_end_stop_runs_into_the_timeout(wire: Wire) -> None:
-    await configured(wire, {P.TIMEOUT_X: 2})
-    lines = await wire.command("F11 Q2")
-    assert "R71 Q2" in lines
+async def test_homing_x_without_encoder_or_end_stop_homes_for_ever(wire: Wire) -> None:
+    await configured(wire, {P.TIMEOUT_X: 6})  # 6 s at 50 steps/s: far past home each time
+    mark = wire.mark()
+    wire.emulator.feed(b"F11 Q2\n")
+    lines = await wire.until(
+        lambda x: sum(y.startswith("R99 homing displaced") for y in x) >= 3, since=mark)
+    assert not any(x.startswith(("R02", "R03", "R11")) for x in lines)
+    assert lines.count("R71") == 3  # each homing move runs into the axis timeout, untagged
+    assert lines.count("R99 timeout X axis") == 3
+    assert "R04 Q2" in lines  # busy all along
+    assert lines[lines.index("R71") - 1] != "R71 Q2"
+    wire.emulator.feed(b"E")  # the only way out: an e-stop during one of its moves
+    lines = await wire.until(lambda x: "R03 V1 Q2" in x, since=mark)
+    assert "R87 Q2" in lines
+
+
+async def test_homing_z_without_a_way_to_find_home_gives_up_after_the_timeouts(
+    wire: Wire,
+) -> None:
+    await configured(wire, {P.TIMEOUT_X + 2: 3})
+    lines = await wire.command("F13 Q2", timeout_s=10.0)
+    assert lines.count("R73") == 4  # the first homing move and three rounds
+    assert "R13 Q2" not in lines
     assert lines[-1] == "R03 V2 Q2"
 
 
@@ -197,12 +250,38 @@ async def test_g28_goes_to_zero_by_coordinates(wire: Wire) -> None:
     assert wire.emulator.position_mm == (0.0, 0.0, 0.0)
 
 
-async def test_f84_sets_axes_to_zero(wire: Wire) -> None:
+async def test_f84_zeroes_at_the_next_idle_report() -> None:
+    emulator = FirmwareEmulator(time_scale=TIME_SCALE)
+    wire = Wire(emulator)
+    emulator.connect_output(wire.data.extend)
+    await emulator.start()
+    await booted(emulator)
     await configured(wire)
     await wire.command("G00 X5 Y6 Z-7 Q2")
-    await wire.command("F84 X1 Y0 Z1 Q3")
-    assert wire.emulator.position_mm == (0.0, 6.0, 0.0)
-    assert wire.emulator.physical_position_mm == pytest.approx((5.0, 6.0, -7.0))
+    assert await wire.command("F84 X1 Y0 Z1 Q3") == [
+        "R08 *F84 X1 Y0 Z1 Q3*", "R01 Q3", "R99 Will zero XR99 Will zero Z Q3", "R02 Q3"]
+    assert "R82 X5.00 Y6.00 Z-7.00 Q4" in await wire.command("F82 Q4")  # not yet
+    mark = wire.mark()
+    lines = await wire.until(lambda x: any(y.startswith("R82") for y in x), since=mark)
+    assert lines[:2] == ["R00 Q0", "R82 X0.00 Y6.00 Z0.00 Q0"]
+    assert emulator.position_mm == (0.0, 6.0, 0.0)
+    assert emulator.physical_position_mm == pytest.approx((5.0, 6.0, -7.0))
+    await emulator.stop()
+
+
+async def test_f84_without_axes_prints_a_bare_tag(wire: Wire) -> None:
+    assert (await wire.command("F84 X0 Y0 Z0 Q19"))[2] == " Q19"
+
+
+async def test_a_move_before_the_zero_took_effect_starts_from_the_old_origin(
+    wire: Wire,
+) -> None:
+    await configured(wire)
+    await wire.command("G00 X50 Y0 Z0 Q2")
+    await wire.command("F84 X1 Y0 Z0 Q3")
+    await wire.command("G00 X10 Y0 Z0 Q4")  # from 50: 40 mm towards home, not 10 away
+    assert wire.emulator.position_mm[0] == 10.0
+    assert wire.emulator.physical_position_mm[0] == pytest.approx(10.0)
 
 
 async def test_axis_length_calibration(wire: Wire) -> None:
@@ -219,7 +298,10 @@ async def test_parameters_read_write_dump_and_reset(wire: Wire) -> None:
     assert await wire.command("F21 P71 Q2") == ["R08 *F21 P71 Q2*", "R01 Q2", "R21 P71 V400 Q2",
                                                 "R02 Q2"]
     assert (await wire.command("F22 P71 V800 Q3"))[2] == "R21 P71 V800 Q3"
-    assert (await wire.command("F21 P9999 Q4"))[-1] == "R03 V14 Q4"
+    assert await wire.command("F21 P9999 Q4") == [
+        "R08 *F21 P9999 Q4*", "R01 Q4", "R99 Error: invalid parameter id", "R02 Q4"]
+    assert (await wire.command("F22 P9999 V1 Q6"))[-2:] == [
+        "R99 Error: invalid parameter id", "R02 Q6"]
     dump = await wire.command("F20 Q5")
     assert dump[-2:] == ["R20 Q5", "R02 Q5"]
     assert "R21 P71 V800 Q5" in dump
@@ -256,7 +338,14 @@ async def test_pins_write_read_modes_and_hooks(wire: Wire) -> None:
     assert (await wire.command("F42 P63 M0 Q9"))[2] == "R41 P63 V1 Q9"
     wire.emulator.pins.attach_input(54, lambda: 2.5)
     assert (await wire.command("F42 P54 M1 Q10"))[2] == "R41 P54 V512 Q10"
-    assert (await wire.command("F41 P70 V1 M0 Q11"))[-1] == "R03 V14 Q11"
+    # pins the firmware does not write, and modes it does not know: silently ignored
+    for n, line in enumerate(("F41 P75 V1 M0", "F41 P53 V1 M0", "F41 P0 V1 M0",
+                              "F41 P12 V1 M2"), start=11):
+        assert (await wire.command(f"{line} Q{n}"))[-1] == f"R02 Q{n}"
+    assert wire.emulator.pins.written_pins() == [8, 9]
+    assert (await wire.command("F43 P12 M5 Q20"))[-1] == "R02 Q20"
+    assert wire.emulator.pins.mode(12) == PinMode.OUTPUT
+    assert await wire.command("F42 P8 M3 Q21") == ["R08 *F42 P8 M3 Q21*", "R01 Q21", "R02 Q21"]
 
 
 async def test_pulse_writes_twice(wire: Wire) -> None:
@@ -288,7 +377,8 @@ async def test_e_stop_sets_written_pins_to_zero_and_detaches_servos(wire: Wire) 
     await wire.command("F61 P5 V45 Q4")
     mark = wire.mark()
     wire.emulator.feed(b"E")
-    assert wire.lines_since(mark) == ["R41 P8 V0 Q0", "R41 P9 V0 Q0"]
+    assert wire.lines_since(mark) == ["R99 resetting digital pin8", "R41 P8 V0 Q0",
+                                      "R99 resetting analog pin9", "R41 P9 V0 Q0"]
     assert [(w.pin, w.value, w.cause) for w in writes[-2:]] == [
         (8, 0, "emergency_stop"), (9, 0, "emergency_stop"),
     ]
@@ -299,9 +389,13 @@ async def test_pin_guard_turns_a_valve_off(wire: Wire) -> None:
     writes: list[PinWrite] = []
     wire.emulator.pins.on_write(8, writes.append)
     await configured(wire, {201: 8, 202: 2, 203: 1})  # pin 8 may stay high for 2 s
+    mark = wire.mark()
     await wire.command("F41 P8 V1 M0 Q2")
-    await wire.until(lambda _: len(writes) == 2)
+    lines = await wire.until(lambda x: "R41 P8 V0 Q0" in x, since=mark)
+    assert lines[-1] == "R41 P8 V0 Q0"
     assert (writes[1].value, writes[1].cause) == (0, "pin_guard")
+    open_s = writes[1].firmware_time_s - writes[0].firmware_time_s
+    assert 1.0 <= open_s <= 2.05  # it counts whole seconds: between timeout - 1 and timeout
 
 
 async def test_abort_ends_the_move(wire: Wire) -> None:
@@ -311,7 +405,8 @@ async def test_abort_ends_the_move(wire: Wire) -> None:
     await wire.until(lambda x: "R04 Q2" in x, since=mark)
     wire.emulator.feed(b"@")
     lines = await wire.until(lambda x: "R03 V5 Q2" in x, since=mark)
-    assert "R86 Q2" in lines
+    stop = lines.index("R86 Q2")
+    assert lines[stop + 1 : stop + 4] == ["R99 movement abort", "R99 error", "R99 stopped"]
     assert 0 < wire.emulator.position_mm[0] < 2000
     assert not wire.emulator.estopped
 
@@ -356,8 +451,8 @@ async def test_fault_stall_with_encoder_retries_then_fails(wire: Wire) -> None:
     await configured(wire, {P.ENCODER_ENABLED_X: 1})
     wire.emulator.faults.stall_axis("x", at_mm=20.0)
     lines = await wire.command("G00 X50 Y0 Z0 Q2")
-    assert lines.count("R99 deactivate motor X due to missed steps") == 4
-    assert lines.count("R07 Q2") == 3  # parameter 5: three retries
+    assert lines.count("R99 deactivate motor X due to missed steps") == 3
+    assert lines.count("R07 Q2") == 2  # parameter 5 is the number of attempts: 3
     assert lines[-1] == "R03 V31 Q2"
     assert wire.emulator.position_mm[0] == pytest.approx(20.0)
 
@@ -382,7 +477,9 @@ async def test_fault_timeout(wire: Wire) -> None:
     await configured(wire, {P.TIMEOUT_X + 1: 3})
     wire.emulator.faults.time_out_next_move("y")
     lines = await wire.command("G00 X5 Y5 Z0 Q2")
-    assert "R72 Q2" in lines
+    timeout = lines.index("R72")  # the axis timeout carries no tag
+    assert lines[timeout + 1] == "R99 timeout Y axis"
+    assert lines.count("R07 Q2") == 0  # a timeout is not retried
     assert lines[-1] == "R03 V2 Q2"
     assert wire.emulator.position_mm[1] == 0.0
     assert (await wire.command("G00 X5 Y5 Z0 Q3"))[-1] == "R02 Q3"  # only the next move
@@ -406,4 +503,137 @@ async def test_input_during_boot_is_lost() -> None:
     emulator.feed(b"F83 Q1\n")
     assert not emulator.booted
     assert emulator.received == []
+    await emulator.stop()
+
+
+# -- the edge states of the real firmware 6.6.23 (its source: main loop, GCodeProcessor) -----
+
+
+@pytest.fixture
+async def beating() -> AsyncIterator[Wire]:
+    """A booted emulator at TIME_SCALE with the real 5 s idle report."""
+    emulator = FirmwareEmulator(time_scale=TIME_SCALE)
+    captured = Wire(emulator)
+    emulator.connect_output(captured.data.extend)
+    await emulator.start()
+    await booted(emulator)
+    yield captured
+    await emulator.stop()
+
+
+async def test_an_e_during_a_valve_pulse_is_lost(wire: Wire) -> None:
+    writes: list[PinWrite] = []
+    wire.emulator.pins.on_write(8, writes.append)
+    mark = wire.mark()
+    wire.emulator.feed(b"F44 P8 V1 W0 T3000 M0 Q2\n")
+    await asyncio.sleep(0.9 / TIME_SCALE)  # 0.9 s into the 3 s pulse
+    wire.emulator.feed(b"E")
+    wire.emulator.feed(b"F82 Q3\n")
+    lines = await wire.until(lambda x: "R02 Q2" in x, since=mark)
+    assert lines == ["R08 *F44 P8 V1 W0 T3000 M0 Q2*", "R01 Q2", "R02 Q2"]
+    assert not wire.emulator.estopped  # the E waited in the buffer, which was thrown away
+    assert "F82 Q3" not in wire.emulator.received
+    assert [w.value for w in writes] == [1, 0]
+    assert writes[1].firmware_time_s - writes[0].firmware_time_s == pytest.approx(3.0, abs=0.2)
+    assert (await wire.command("F82 Q4"))[-1] == "R02 Q4"  # live: the next command runs
+
+
+async def test_an_e_during_a_move_stops_it_and_resets_the_pins_after_its_r03(wire: Wire) -> None:
+    await configured(wire)
+    await wire.command("F41 P13 V1 M0 Q2")
+    mark = wire.mark()
+    wire.emulator.feed(b"G00 X500 Y0 Z0 Q3\n")
+    await wire.until(lambda x: "R04 Q3" in x, since=mark)
+    wire.emulator.feed(b"e")  # lowercase stops a move too
+    lines = await wire.until(lambda x: "R41 P13 V0 Q0" in x, since=mark)
+    end = lines.index("R03 V1 Q3")
+    assert lines[end:] == ["R03 V1 Q3", "R99 resetting digital pin13", "R41 P13 V0 Q0"]
+    assert "R87 Q3" in lines[:end]
+    assert wire.emulator.pins.value(13) == 0
+
+
+async def test_the_input_during_a_command_is_thrown_away_when_it_ends(wire: Wire) -> None:
+    await configured(wire)
+    mark = wire.mark()
+    wire.emulator.feed(b"F44 P10 V1 W0 T500 M0 Q2\n")
+    wire.emulator.feed(b"F83 Q3\n")  # waits in the UART buffer, then is cleaned away
+    await wire.until(lambda x: "R02 Q2" in x, since=mark)
+    await asyncio.sleep(0.02)
+    assert "F83 Q3" not in wire.emulator.received
+    assert (await wire.command("F83 Q4"))[-1] == "R02 Q4"
+
+
+async def test_f81_prints_home_the_end_stops_and_four_pins(wire: Wire) -> None:
+    await wire.command("F41 P10 V1 M0 Q1")
+    assert await wire.command("F81 Q2") == [
+        "R08 *F81 Q2*", "R01 Q2", "home", "R81 XA1 XB1 YA1 YB1 ZA1 ZB1 Q2",
+        "R41 P8 V0 Q2", "R41 P9 V0 Q2", "R41 P10 V1 Q2", "R41 P13 V0 Q2", "R02 Q2",
+    ]
+
+
+async def test_the_pin_report_comes_every_half_second_without_a_tag(wire: Wire) -> None:
+    wire.emulator.pins.attach_input(54, lambda: 2.5)
+    await wire.command("F22 P198 V54 Q2")
+    mark = wire.mark()
+    await asyncio.sleep(1.6 / TIME_SCALE)
+    reports = [x for x in wire.lines_since(mark) if x.startswith("R61")]
+    assert reports[:3] == ["R61 P54 V512"] * 3
+    assert not any(x.startswith("R00") for x in wire.lines_since(mark))
+
+
+async def test_the_pin_report_is_part_of_the_movement_reports(wire: Wire) -> None:
+    await configured(wire, {P.PIN_REPORT_1: 54})
+    lines = await wire.command("G00 X200 Y0 Z0 Q2")
+    position = next(n for n, x in enumerate(lines) if x.startswith("R82 X"))
+    assert lines[position + 1] == "R61 P54 V0"
+
+
+async def test_an_idle_report_follows_a_command_longer_than_5_s(beating: Wire) -> None:
+    mark = beating.mark()
+    beating.emulator.feed(b"F44 P10 V1 W0 T6000 M0 Q2\n")
+    lines = await beating.until(lambda x: "R00 Q0" in x, since=mark)
+    assert lines[lines.index("R02 Q2") + 1] == "R00 Q0"
+
+
+async def test_an_early_answer_leaves_its_tag_for_the_idle_report(beating: Wire) -> None:
+    mark = beating.mark()
+    beating.emulator.feed(b"G00 X1 Y1 Z0 Q4\n")  # not configured: R88 Q4, and Q4 stays
+    lines = await beating.until(lambda x: "R88 Q4" in x and len(x) >= 8, since=mark)
+    assert lines[:3] == ["R08 *G00 X1 Y1 Z0 Q4*", "R88 Q4", "R00 Q4"]
+    assert lines[3].endswith(" Q4")
+
+
+async def test_an_at_sign_outside_a_move_is_part_of_the_next_line(wire: Wire) -> None:
+    wire.emulator.feed(b"@")
+    assert await answer(wire, "F82 Q5") == ["R08 *@F82 Q5*", "R09 Q0"]
+
+
+async def test_an_e_during_homing_waits_for_its_next_move(wire: Wire) -> None:
+    await configured(wire, {P.TIMEOUT_X: 6})
+    mark = wire.mark()
+    wire.emulator.feed(b"F11 Q2\n")
+    await wire.until(lambda x: any(y.startswith("R99 homing displaced") for y in x), since=mark)
+    wire.emulator.feed(b"E")  # in the 0.5 s pause after a displaced round: buffered
+    assert not wire.emulator.estopped
+    lines = await wire.until(lambda x: "R03 V1 Q2" in x, since=mark)
+    assert wire.emulator.estopped
+    displaced = next(n for n, x in enumerate(lines) if x.startswith("R99 homing displaced"))
+    assert "R87 Q2" in lines[displaced:]  # the next move of the homing read it at its start
+
+
+async def test_reset_on_open_reboots_the_board_each_time_the_host_opens_it() -> None:
+    emulator = FirmwareEmulator(time_scale=TIME_SCALE, reset_on_open=True, heartbeat_s=1e6)
+    wire = Wire(emulator)
+    emulator.connect_output(wire.data.extend)
+    await emulator.start()
+    await booted(emulator)
+    await configured(wire)
+    await wire.command("G00 X20 Y0 Z0 Q2")
+    mark = wire.mark()
+    emulator.host_opened()
+    lines = await wire.until(lambda x: "R99 ARDUINO STARTUP COMPLETE" in x, since=mark)
+    assert lines[0] == "R99 Serial connection started"
+    assert not emulator.config_ok and emulator.position_mm == (0.0, 0.0, 0.0)
+    assert emulator.physical_position_mm[0] == pytest.approx(20.0)
+    assert emulator.boots == 2
     await emulator.stop()

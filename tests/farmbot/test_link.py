@@ -96,13 +96,15 @@ async def test_pins_servos_and_the_tool_verification_pin(bench: Bench) -> None:
     assert await gantry.read_pin(63) == 0
     bench.emulator.pins.attach_input(54, lambda: 1.25)
     assert await gantry.read_pin(54, analog=True) == 256
-    await link.pulse_pin(10, 1, 0, 200)
+    await link.pulse_pin(10, 1, 0, 20)
     assert [(w.pin, w.value) for w in writes[2:]] == [(10, 1), (10, 0)]
     await gantry.set_servo(4, 90)
     assert [(s.pin, s.angle_deg) for s in servos] == [(4, 90)]
     mark = len(bench.emulator.received)
     for bad in (gantry.set_servo(7, 90), gantry.set_servo(4, 181), gantry.write_pin(70, 1),
-                gantry.write_pin(8, 2), gantry.write_pin(9, 256, analog=True)):
+                gantry.write_pin(8, 2), gantry.write_pin(9, 256, analog=True),
+                gantry.write_pin(63, 1), gantry.write_pin(0, 1),  # the firmware ignores them
+                link.pulse_pin(10, 1, 0, 51)):  # E would be lost for longer than 50 ms
         with pytest.raises(ValueError):
             await bad
     assert bench.received_since(mark) == []
@@ -134,12 +136,14 @@ async def test_emergency_stop_mid_move_bypasses_the_queue(bench: Bench) -> None:
 
 async def test_emergency_stop_while_idle(bench: Bench) -> None:
     link = await bench.link(home_at_start=())
-    link.emergency_stop()
-    assert link.state is LinkState.ESTOPPED
-    await wait_for(lambda: bench.emulator.estopped)
     reports: list[str] = []
     link.add_report_listener(lambda r: reports.append(r.format()))
-    await wait_for(lambda: "R87 Q0" in reports)  # the firmware's heartbeat agrees
+    link.emergency_stop()
+    assert link.state is LinkState.ESTOPPED
+    await wait_for(lambda: bench.emulator.estopped)  # idle, it acts on E as it arrives
+    await wait_for(lambda: link.estop_confirmed)  # the probe was refused with R87
+    probe = next(line for line in bench.emulator.received if line.startswith("F42 P13"))
+    assert f"R87 {probe.split()[-1]}" in reports
     assert link.state is LinkState.ESTOPPED
     await link.unlock()
     assert link.state is LinkState.READY

@@ -71,7 +71,7 @@ async def test_lost_reply_to_a_pulse_is_not_repeated(bench: Bench) -> None:
     bench.emulator.faults.drop_reply(R_DONE)
     mark = len(bench.emulator.received)
     with pytest.raises(ReplyLost, match="not safe"):
-        await link.pulse_pin(10, 1, 0, 100)
+        await link.pulse_pin(10, 1, 0, 40)
     assert _codes(bench.received_since(mark)) == ["F44", "F83"]
     assert link.state is LinkState.READY
 
@@ -188,12 +188,18 @@ async def test_a_firmware_that_stops_answering_is_a_fault_until_it_answers(
     bench.emulator.faults.stop_answering()
     with pytest.raises(FirmwareUnresponsive):
         await link.get_position()
+    assert link.estop_latched  # it tried to stop the firmware before giving up
+    with pytest.raises(LinkLost, match=r"stopped answering|not ready|not connected"):
+        await link.get_position()  # no further command on that port
     await wait_state(link, LinkState.FAULT)
     assert link.known_axes == frozenset()
     bench.emulator.faults.resume_answering()
     await link.wait_ready(timeout_s=10)
-    await wait_for(lambda: link.position_known)  # home_at_start ran again
-    assert link.state is LinkState.READY
+    assert link.state is LinkState.ESTOPPED  # it comes back stopped: not homed, not moved
+    await wait_for(lambda: bench.emulator.estopped)
+    await link.unlock()
+    await Gantry(link, LIMITS).home()
+    assert link.state is LinkState.READY and link.position_known
 
 
 async def test_port_loss_and_reconnect_keep_the_e_stop_and_forget_the_position(
