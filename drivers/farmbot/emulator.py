@@ -436,6 +436,12 @@ class FirmwareEmulator:
         return self._state == "busy"
 
     @property
+    def reads_input(self) -> bool:
+        """Whether the firmware reads its input now (between commands, or in the movement
+        loop): an `E` arriving now takes effect at once."""
+        return self._serial_live or (self._state == "idle" and self._pending is None)
+
+    @property
     def moving(self) -> bool:
         """Whether the motors are stepping (a move or a homing move)."""
         return self._motion is not None

@@ -184,16 +184,6 @@ class FirmwareSwitch(Switch):
     async def _write(self, on: bool) -> None:
         await self.gantry.write_pin(self.pin, 1 if on == self.active_high else 0)
 
-    async def pulse(self, on_s: float) -> None:
-        """On for `on_s` firmware seconds, then off, timed by the firmware itself (F44): the
-        output goes off on time even if the host stalls or the link is slow."""
-        self._check_open()
-        on, off = (1, 0) if self.active_high else (0, 1)
-        self.is_on = True
-        try:
-            await self.gantry.link.pulse_pin(self.pin, on, off, round(on_s * 1000))
-        finally:
-            self.is_on = False
 
 
 # -- servos ----------------------------------------------------------------------------------

@@ -26,7 +26,6 @@ from drivers.tools.errors import ToolConfigError, ToolError
 from drivers.tools.geometry import servo_angle_for_cut
 from drivers.tools.outputs import (
     AngleServo,
-    FirmwareSwitch,
     GpioSwitch,
     SpeedServo,
     Switch,
@@ -38,15 +37,19 @@ Sleep = Callable[[float], Awaitable[None]]
 
 def pin_guard_parameters(config: NozzleConfig) -> dict[int, int]:
     """Firmware pin guard parameters (pin, timeout s, active state) for a valve on a
-    firmware pin; empty for a GPIO valve. The timeout is valve_max_open_s in whole seconds,
-    rounded down, so the guard never allows more than the limit."""
+    firmware pin; empty for a GPIO valve.
+
+    The firmware counts the seconds its once-a-second check sees the pin active, so a
+    guard of T closes the valve between T - 1 and T seconds after it opened. T is
+    valve_max_open_s rounded up, plus 1: no dose (at most valve_max_open_s) is cut short,
+    and a valve this host left open closes within valve_max_open_s + 2 s."""
     valve = config.valve
     if valve.kind != "firmware":
         return {}
     base = P.PIN_GUARD_BASES[config.pin_guard - 1]
     return {
         base: valve.pin,
-        base + 1: max(1, math.floor(config.valve_max_open_s)),
+        base + 1: math.ceil(config.valve_max_open_s) + 1,
         base + 2: 1 if valve.active_high else 0,
     }
 
@@ -138,10 +141,11 @@ class Nozzle:
     """The water valve with its flow calibration and its open-time limit."""
 
     def __init__(self, valve: Switch, config: NozzleConfig, *,
-                 sleep: Sleep = asyncio.sleep) -> None:
+                 sleep: Sleep = asyncio.sleep, time_scale: float = 1.0) -> None:
         self.valve = valve
         self.config = config
         self.sleep = sleep
+        self.time_scale = time_scale  # machine seconds per real second of `sleep`
         self._timer: threading.Timer | None = None
         self._lock = threading.Lock()
         self.guard_trips = 0  # how often the GPIO timer had to close the valve
@@ -197,18 +201,22 @@ class Nozzle:
         await self.valve.set(False)
 
     async def dose(self, dose_ml: float) -> Dose:
-        """Give `dose_ml` mL: open for dose / flow seconds, then close (also on an error).
-        A firmware valve is timed by the firmware (F44); a GPIO valve by this host."""
+        """Give `dose_ml` mL: open for dose / flow seconds, then close (also on an error or
+        an e-stop, which ends the wait at once).
+
+        Timed by this host with an on and an off write, never by one long firmware command
+        (the firmware would not read an `E` during an `F44`); the firmware's pin guard (or,
+        on GPIO, a timer thread) closes the valve if this host dies meanwhile. The wait
+        counts from when the on-write was sent: the off-write reaches the valve about as
+        late as the on-write did.
+        """
         open_s = self.open_time_s(dose_ml)
-        if isinstance(self.valve, FirmwareSwitch):
-            try:
-                await self.valve.pulse(open_s)
-            finally:
-                await asyncio.shield(self.close())
-            return Dose(dose_ml, open_s)
+        loop = asyncio.get_running_loop()
+        sent = loop.time()
         await self.open()
+        spent_s = (loop.time() - sent) * self.time_scale
         try:
-            await self.sleep(open_s)
+            await self.sleep(max(open_s - spent_s, 0.0))
         finally:
             await asyncio.shield(self.close())
         return Dose(dose_ml, open_s)

@@ -147,7 +147,7 @@ class ToolKit:
                 config.rotary)
             self.nozzle = Nozzle(self._add(build_switch(
                 "water valve", config.nozzle.valve, gantry=gantry, pin_factory=pin_factory)),
-                config.nozzle, sleep=self.pause)
+                config.nozzle, sleep=self.pause, time_scale=time_scale)
             self.shears = Shears(
                 self._add(build_angle_servo("shears tilt", config.shears.tilt, gantry=gantry,
                                             pin_factory=pin_factory)),

@@ -56,11 +56,12 @@ def test_bad_configuration_names_what_is_wrong(data: dict, message: str) -> None
 
 
 def test_pin_guard_parameters_for_a_firmware_valve_only() -> None:
-    assert firmware_parameters(ToolsConfig()) == {201: 8, 202: 10, 203: 1}
+    # the guard counts whole seconds (it closes between T - 1 and T s): T = ceil(max) + 1
+    assert firmware_parameters(ToolsConfig()) == {201: 8, 202: 11, 203: 1}
     rounded = ToolsConfig.model_validate(
         {"nozzle": {"valve_max_open_s": 7.9, "pin_guard": 2,
                     "valve": {"kind": "firmware", "pin": 9, "active_high": False}}})
-    assert firmware_parameters(rounded) == {205: 9, 206: 7, 207: 0}  # never longer: floor
+    assert firmware_parameters(rounded) == {205: 9, 206: 9, 207: 0}  # no dose cut short
     gpio = ToolsConfig.model_validate({"nozzle": {"valve": {"kind": "gpio", "pin": 17}}})
     assert firmware_parameters(gpio) == {}
 

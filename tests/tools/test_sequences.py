@@ -17,7 +17,7 @@ from drivers.tools.errors import (
     TravelRefused,
 )
 
-from .conftest import LIMITS, Rig, fast_config, wait_until
+from .conftest import LIMITS, TIME_SCALE, Rig, fast_config, wait_until
 
 MOTOR, VALVE, CLOSER, ANGLE, TILT = 48, 8, 5, 11, 6
 
@@ -245,9 +245,9 @@ async def test_travel_is_refused_with_the_shears_vertical(rig: Rig) -> None:
 
 
 async def test_irrigate_visits_in_a_short_order_and_doses_each_plant(rig: Rig) -> None:
-    tools = await rig.toolkit(mounted=None)
+    tools = await rig.toolkit(mounted=None, time_scale=TIME_SCALE)  # doses in machine seconds
     assert {pid: rig.emulator.parameters[pid] for pid in (201, 202, 203)} == {
-        201: VALVE, 202: 1, 203: 1}  # the firmware's pin guard holds the valve
+        201: VALVE, 202: 2, 203: 1}  # the firmware's pin guard holds the valve
     plants = {"far": (120.0, 10.0), "near": (10.0, 10.0), "middle": (60.0, 12.0)}
     mark = rig.mark()
     record = await tools.irrigate(plants, dose_ml=200.0)
@@ -258,12 +258,12 @@ async def test_irrigate_visits_in_a_short_order_and_doses_each_plant(rig: Rig) -
     assert record.doses[0].open_s == pytest.approx(0.05)
     assert record.total_ml == 600.0
     valve = [line for line in _pins(sent, "F41", "F44") if " P8 " in line]
-    # each dose timed by the firmware (F44: on, 50 ms, off), then closed once more
-    assert valve == ["F44 P8 V1 W0 T50 M0", "F41 P8 V0 M0"] * 3 + ["F41 P8 V0 M0"]
-    assert rig.pin_values(VALVE)[-7:] == [(1, "command"), (0, "command"), (0, "command")] * 2 \
-        + [(0, "command")]
+    # each dose an on and an off write timed by this host (never one long F44, during which
+    # the firmware would not read an E), then closed once more
+    assert valve == ["F41 P8 V1 M0", "F41 P8 V0 M0"] * 3 + ["F41 P8 V0 M0"]
+    assert rig.pin_values(VALVE)[-7:] == [(1, "command"), (0, "command")] * 3 + [(0, "command")]
     assert rig.twin is not None and rig.twin.events == ["mounted nozzle"]
-    doses = [n for n, line in enumerate(sent) if line.startswith("F44 P8 V1")]
+    doses = [n for n, line in enumerate(sent) if line.startswith("F41 P8 V1")]
     for n, plant in zip(doses, ("near", "middle", "far"), strict=True):
         x_mm, y_mm = tools.transform("left").to_gantry_mm(plants[plant])
         assert sent[n - 1] == f"G00 X{x_mm:g} Y{y_mm:g} Z-40"  # at the dosing height
