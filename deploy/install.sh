@@ -73,3 +73,5 @@ systemctl daemon-reload
 }
 systemctl enable --now polyprune
 echo "install.sh: polyprune is running; watch it with: journalctl -fu polyprune"
+echo "install.sh: until the values check-config lists as 'not commissioned' are measured"
+echo "install.sh: and marked in $ETC/config.toml, it reports not-commissioned and moves nothing"

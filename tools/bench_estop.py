@@ -69,11 +69,25 @@ px_per_cm = 1.0
 data_dir = "{data}"
 [tools.rotary]
 spin_up_s = 0.0
+[tools.rotary.variants.rotary_y]
+cut_axis = "y"
+slot = {{ x_mm = 20.0, y_mm = 250.0, z_mm = -350.0, measured = true }}
+[tools.rotary.variants.rotary_x]
+cut_axis = "x"
+slot = {{ x_mm = 20.0, y_mm = 400.0, z_mm = -350.0, measured = true }}
+[tools.halves.left]
+origin_x_mm = 150.0
+origin_y_mm = 0.0
+measured = true
+[tools.depth]
+calibration_measured = true
 [tools.nozzle]
 flow_ml_per_s = 4000.0
 valve_max_open_s = 1.0
 dose_z_mm = -40.0
-"""
+flow_measured = true
+slot = {{ x_mm = 20.0, y_mm = 100.0, z_mm = -350.0, measured = true }}
+"""  # the emulator stands for a commissioned machine: every placeholder marked measured
 
 
 def free_port() -> int:

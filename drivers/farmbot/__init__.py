@@ -2,8 +2,8 @@
 
 - `codec`: the lines on the wire (Command, Report, Position), byte for byte;
 - `params`, `motion`, `pins`: the firmware's parameters, speed profile and pins, as data;
-- `emulator`: a behavioural emulator of the firmware (with pin hooks and faults on demand),
-  served on a pseudo-terminal by `pty_server`;
+- `emulator`: a behavioural emulator of the firmware (with pin hooks), served on a
+  pseudo-terminal by `pty_server`; `faults`: its faults on demand;
 - `link`: the asyncio serial client (connection state machine, one command in flight,
   e-stop bypassing the queue, reconnects);
 - `gantry`: moves in mm with soft limits, homing, pins and servos;
@@ -21,6 +21,7 @@ from drivers.farmbot.errors import (
     FirmwareReset,
     FirmwareTimeout,
     FirmwareUnresponsive,
+    GaveUp,
     InvalidCommand,
     LimitError,
     LinkLost,
@@ -31,6 +32,7 @@ from drivers.farmbot.errors import (
     PositionUnknown,
     ReplyLost,
     UnsupportedFirmware,
+    ZeroNotApplied,
 )
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig, LinkState
@@ -52,6 +54,7 @@ __all__ = [
     "FirmwareUnresponsive",
     "Gantry",
     "GantryLimits",
+    "GaveUp",
     "Geometry",
     "InvalidCommand",
     "LimitError",
@@ -72,4 +75,5 @@ __all__ = [
     "ServoMove",
     "UnsupportedFirmware",
     "ValueMode",
+    "ZeroNotApplied",
 ]

@@ -1,12 +1,15 @@
 """`polyprune farmbot emulate` and `polyprune hw gantry`.
 
-    polyprune farmbot emulate [--time-scale N] [--link PATH]
+    polyprune farmbot emulate [--time-scale N] [--link PATH] [--rack] [--config FILE]
         serve a firmware 6.6 emulator on a pseudo-terminal; prints the device path on
-        stdout and runs until SIGINT / SIGTERM
+        stdout and runs until SIGINT / SIGTERM. `--rack` adds the tool rack (the slots of
+        the ToolsConfig in FILE, or the defaults) and the depth sensor, so that the
+        `hw rotary | nozzle | tool` bring-up commands work against it
     polyprune hw gantry --port PORT [--x MM --y MM --z MM]
         bring-up: print the firmware version, home Z, Y and X, travel to a point at the safe
         height, report the position. PORT is serial:///dev/serial/by-id/..., a device path
-        (an emulator's pty too), or `emulator` for one started in-process
+        (an emulator's pty too), or `emulator` for one started in-process. A line per
+        step as it goes, the full record as JSON with `--json`
 """
 
 from __future__ import annotations
@@ -14,12 +17,16 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import os
 import signal
 import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
 
 from drivers.farmbot import params as P
-from drivers.farmbot.emulator import DEFAULT_VERSION, EmulatorOptions, Geometry
+from drivers.farmbot.emulator import DEFAULT_VERSION, EmulatorOptions, FirmwareEmulator, Geometry
 from drivers.farmbot.errors import FarmbotError, LimitError
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig, port_path
@@ -90,6 +97,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     emulate.add_argument("--z-length-mm", type=_positive, default=600.0)
     emulate.add_argument("--firmware-version", default=DEFAULT_VERSION,
                          help=f"what R83 reports (default {DEFAULT_VERSION})")
+    emulate.add_argument("--reset-on-open", action="store_true",
+                         help="reboot on every open of the port, as a Mega's DTR does")
+    emulate.add_argument("--rack", action="store_true",
+                         help="emulate the tool rack and the depth sensor too")
+    emulate.add_argument("--config", type=Path,
+                         help="with --rack: the TOML file whose [tools] gives the slots")
+    emulate.add_argument("--depth-cm", type=_positive, default=20.0,
+                         help="with --rack: the canopy distance the depth sensor sees "
+                              "(default 20)")
     emulate.set_defaults(func=run_emulate)
 
     hw = _subcommands(subparsers, "hw", "exercise hardware during bring-up", "hw_command")
@@ -110,14 +126,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gantry.add_argument("--y-max-mm", type=float, default=1400.0)
     gantry.add_argument("--z-safe-mm", type=float, default=0.0)
     gantry.add_argument("--z-soil-mm", type=float, default=-500.0)
-    gantry.add_argument("--preset", choices=sorted(P.PRESETS), default="genesis-encoders",
-                        help="firmware parameters to upload (default genesis-encoders)")
+    gantry.add_argument("--preset", choices=sorted(P.PRESETS), default=P.DEFAULT_PRESET,
+                        help=f"firmware parameters to upload (default {P.DEFAULT_PRESET}: "
+                             "encoders; express: stall detection; defaults: none)")
     gantry.add_argument("--param", type=_param, action="append", default=[], metavar="ID=VALUE",
                         help="a firmware parameter to upload on top of the preset (repeatable)")
     gantry.add_argument("--time-scale", type=_positive, default=1.0, metavar="N",
                         help="the firmware clock's speed-up (an emulator's --time-scale)")
     gantry.add_argument("--timeout-s", type=_positive, default=30.0,
                         help="how long to wait for the firmware to be ready (default 30)")
+    gantry.add_argument("--json", action="store_true",
+                        help="print the record as JSON (the steps go to stderr)")
     gantry.set_defaults(func=run_hw_gantry)
 
 
@@ -127,19 +146,51 @@ def run_emulate(args: argparse.Namespace) -> int:
         time_scale=args.time_scale,
         version=args.firmware_version,
         geometry=Geometry(args.x_length_mm, args.y_length_mm, args.z_length_mm),
+        reset_on_open=args.reset_on_open,
     )
     if args.link and os.path.lexists(args.link) and not os.path.islink(args.link):
         raise UserError(f"--link {args.link}: exists and is not a symlink")
-    asyncio.run(_emulate(options, args.link))
+    if args.config is not None and not args.rack:
+        raise UserError("--config goes with --rack (it gives the rack's slots)")
+    if args.link:
+        folder = Path(args.link).parent
+        if not folder.is_dir():
+            raise UserError(f"--link {args.link}: the folder {folder} does not exist")
+    attach = _rack_attacher(args) if args.rack else None
+    asyncio.run(_emulate(options, args.link, attach))
     return 0
 
 
-async def _emulate(options: EmulatorOptions, link_path: str | None) -> None:
+def _rack_attacher(args: argparse.Namespace) -> Callable[[FirmwareEmulator], None]:
+    """What `--rack` wires to the emulator: the tool rack and the depth sensor."""
+    # the tools sit above the FarmBot link: imported only when asked for
+    from drivers.tools.cli import load_config as load_tools_config
+    from drivers.tools.depth import DepthCalibration
+    from drivers.tools.emulation import RackTwin, attach_depth_sensor
+
+    config = load_tools_config(args.config, None)
+
+    def attach(emulator: FirmwareEmulator) -> None:
+        RackTwin(emulator, config.slots(), verification_pin=config.tool_verification_pin)
+        if config.depth.input.kind == "firmware":
+            calibration = DepthCalibration.fit(list(config.depth.calibration))
+            attach_depth_sensor(emulator, config.depth.input.pin, calibration,
+                                lambda _position: args.depth_cm)
+        print(f"tool rack: {', '.join(sorted(config.slots()))}", file=sys.stderr, flush=True)
+
+    return attach
+
+
+async def _emulate(options: EmulatorOptions, link_path: str | None,
+                   attach: Callable[[FirmwareEmulator], None] | None = None) -> None:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(signum, stop.set)
-    async with PtyServer(options.build(), link_path=link_path) as server:
+    emulator = options.build()
+    async with PtyServer(emulator, link_path=link_path) as server:
+        if attach is not None:
+            attach(emulator)
         print(server.path, flush=True)
         await stop.wait()
 
@@ -166,19 +217,42 @@ def run_hw_gantry(args: argparse.Namespace) -> int:
 async def _hw_gantry(
     args: argparse.Namespace, limits: GantryLimits, parameters: dict[int, int]
 ) -> int:
+    out = sys.stderr if args.json else sys.stdout
+    steps: list[dict[str, object]] = []
+    record: dict[str, object] = {"port": args.port, "steps": steps}
+    started = time.monotonic()
+
+    def step(name: str, **detail: object) -> None:
+        steps.append({"name": name, "at_s": round(time.monotonic() - started, 3), **detail})
+        shown = " ".join(f"{k}={v}" for k, v in detail.items())
+        print(f"  {name}: {shown}", file=out, flush=True)
+
     async with contextlib.AsyncExitStack() as stack:
         port = args.port
         if port == "emulator":
             server = PtyServer(EmulatorOptions(time_scale=args.time_scale).build())
             port = await server.start()
             stack.push_async_callback(server.stop)
+            step("emulator", path=port)
         link = FarmbotLink(LinkConfig(port, parameters=parameters, time_scale=args.time_scale))
         stack.push_async_callback(link.close)
+        print(f"  connect {port}: uploading {len(parameters)} parameters ...", file=out,
+              flush=True)
         await link.start(timeout_s=args.timeout_s)
-        print(f"firmware: {link.version}")
+        step("connect", firmware=link.version, parameters=len(parameters))
         gantry = Gantry(link, limits)
-        print(f"homed: {await gantry.home('zyx')}")
+        for axis in "zyx":
+            await gantry.link.find_home(axis)
+            step(f"home {axis}", position=str(link.position))
         moved = await gantry.travel_to(args.x, args.y, args.z, speed_pct=min(args.speed_pct, 100))
-        print(f"moved to: {moved}")
-        print(f"position: {await gantry.position()}")
+        step("travel", to=str(moved))
+        position = await gantry.position()
+        step("position", position=str(position))
+    record.update(outcome="done", firmware=link.version, position_mm=position.as_tuple(),
+                  duration_s=round(time.monotonic() - started, 3))
+    if args.json:
+        print(json.dumps(record, indent=2))
+    else:
+        print(f"hw gantry: done in {record['duration_s']:.1f} s: firmware {link.version}, "
+              f"at {position}")
     return 0

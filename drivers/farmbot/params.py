@@ -5,7 +5,8 @@ The ids and defaults, and their order, are those the real firmware 6.6.23 prints
 firmware's parameter list; the names of 161-177 are the least certain (the ids and defaults
 are exact). Values are integers in the firmware's own units: steps, steps/s, seconds, pins.
 
-Presets are parameter sets a host uploads after each reset (`F22 P<id> V<value>`).
+Presets are parameter sets a host uploads after each reset (`F22 P<id> V<value>`);
+`check_value()` holds a value to the range the firmware accepts for its parameter.
 """
 
 from __future__ import annotations
@@ -13,14 +14,59 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+INT16 = (-32768, 32767)  # the firmware keeps parameters in 16-bit EEPROM cells
+_BOOLEAN_STEMS = ("USE_EEPROM", "E_STOP_ON_MOV_ERR", "KEEP_ACTIVE", "HOME_AT_BOOT",
+                  "INVERT_ENDPOINTS", "ENABLE_ENDPOINTS", "INVERT_MOTOR", "SECONDARY_MOTOR",
+                  "STOP_AT_HOME", "HOME_UP", "INVERT_2_ENDPOINTS", "ENCODER_ENABLED",
+                  "ENCODER_TYPE", "USE_FOR_POS", "ENCODER_INVERT", "STOP_AT_MAX",
+                  "AXIS_STEALTH", "ACTIVE_STATE", "CONFIG_OK")
+_RANGES: tuple[tuple[str, tuple[int, int]], ...] = (
+    ("MOV_NR_RETRY", (0, 100)),
+    ("TIMEOUT", (1, 3600)),  # s
+    ("STEPS_ACC_DEC", (1, 32767)),
+    ("STEP_PER_MM", (1, 32767)),
+    ("MIN_SPD", (1, 32767)),  # steps/s
+    ("HOME_SPEED", (1, 32767)),
+    ("MAX_SPD", (1, 32767)),
+    ("MOTOR_CURRENT", (0, 2000)),  # mA
+    ("STALL_SENSITIVITY", (-63, 63)),  # the TMC2130's StallGuard threshold
+    ("MICROSTEPS", (0, 256)),
+    ("MISSED_STEPS_MAX", (0, 32767)),
+    ("ENCODER_SCALING", (1, 32767)),
+    ("MISSED_STEPS_DECAY", (0, 32767)),
+    ("AXIS_NR_STEPS", (0, 32767)),
+    ("CALIBRATION", (0, 32767)),
+    ("PIN_NR", (0, 69)),
+    ("TIME_OUT", (0, 32767)),  # s
+)
+
+
+def _range_of(name: str) -> tuple[int, int]:
+    for stem in _BOOLEAN_STEMS:
+        if stem in name:
+            return (0, 1)
+    for stem, bounds in _RANGES:
+        if stem in name:
+            return bounds
+    return INT16
+
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One firmware parameter: `id`, upper-case `name` (without prefix) and boot `default`."""
+    """One firmware parameter: `id`, upper-case `name` (without prefix) and boot `default`;
+    `low`..`high` is the range of values it takes."""
 
     id: int
     name: str
     default: int
+
+    @property
+    def low(self) -> int:
+        return _range_of(self.name)[0]
+
+    @property
+    def high(self) -> int:
+        return _range_of(self.name)[1]
 
 
 def _xyz(first_id: int, stem: str, defaults: tuple[int, int, int]) -> list[ParamSpec]:
@@ -136,6 +182,22 @@ def param_id(key: int | str) -> int:
     return spec.id
 
 
+# Parameters the link itself manages: never set by a preset or an override.
+MANAGED: frozenset[int] = frozenset({0, CONFIG_OK})
+
+
+def check_value(key: int | str, value: int) -> int:
+    """The id of `key` when `value` is in its range; ValueError naming the parameter, the
+    value and the range otherwise (KeyError for an unknown parameter)."""
+    pid = param_id(key)
+    spec = BY_ID[pid]
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{spec.name} ({pid}): {value!r} is not a whole number")
+    if not spec.low <= value <= spec.high:
+        raise ValueError(f"{spec.name} ({pid}): {value} outside {spec.low}..{spec.high}")
+    return pid
+
+
 def merged(overrides: Mapping[int, int]) -> dict[int, int]:
     """The defaults with `overrides` applied (unknown ids raise KeyError)."""
     values = dict(DEFAULTS)
@@ -144,7 +206,7 @@ def merged(overrides: Mapping[int, int]) -> dict[int, int]:
     return values
 
 
-# A Genesis-style bot with rotary encoders on all axes: homing and stall detection work
+# A Genesis (Farmduino with rotary encoders on all axes): homing and stall detection work
 # through the encoders, home speeds high enough to home a 3 m axis within the 120 s timeout,
 # and no travel below home.
 GENESIS_ENCODERS: dict[int, int] = {
@@ -153,7 +215,21 @@ GENESIS_ENCODERS: dict[int, int] = {
     45: 1, 46: 1, 47: 1,  # MOVEMENT_STOP_AT_HOME
 }
 
-PRESETS: dict[str, dict[int, int]] = {
-    "firmware-defaults": {},
-    "genesis-encoders": GENESIS_ENCODERS,
+# An Express (Farmduino Express, TMC2130 drivers, no encoders): homing and stall detection
+# through the drivers' stall detection, which the Express build of the firmware switches on
+# with the encoder parameters; the drivers' current and stall threshold as FarmBot ships
+# them. An inference from FarmBot's setup of the Express, not measured here.
+EXPRESS_STALL_DETECTION: dict[int, int] = {
+    101: 1, 102: 1, 103: 1,  # ENCODER_ENABLED: stall detection on
+    81: 600, 82: 600, 83: 600,  # MOVEMENT_MOTOR_CURRENT, mA
+    85: 30, 86: 30, 87: 30,  # MOVEMENT_STALL_SENSITIVITY
+    65: 200, 66: 200, 67: 200,  # MOVEMENT_HOME_SPEED, steps/s
+    45: 1, 46: 1, 47: 1,  # MOVEMENT_STOP_AT_HOME
 }
+
+PRESETS: dict[str, dict[int, int]] = {
+    "genesis": GENESIS_ENCODERS,
+    "express": EXPRESS_STALL_DETECTION,
+    "defaults": {},  # the firmware's own (no encoders: homing cannot find home)
+}
+DEFAULT_PRESET = "genesis"

@@ -11,12 +11,16 @@
         jug under the nozzle to check flow_ml_per_s), or water the plant at (X, Y)
     polyprune hw depth --port PORT [--at-cm X Y]
         measure the distance to the canopy (raw reading and cm), over (X, Y) if given
+    polyprune hw tool --port PORT [--mounted NAME|none] [--return]
+        what the tool verification pin says is on the UTM; `--mounted` names the tool that
+        is there (checked with the pin), `--return` then puts it back in its slot
 
 PORT is serial:///dev/serial/by-id/..., a device path, or `emulator` (a firmware emulator
 started in-process, with an emulated tool rack and depth sensor: `--emulated-depth-cm`).
 `--config FILE` reads a ToolsConfig from TOML (its `[tools]` table, or the whole file);
-`--gpio` overrides its gpiozero pin factory. Each prints its record as JSON and exits 0,
-or 1 when the hardware fails (the record, then the error on stderr).
+`--gpio` overrides its gpiozero pin factory. Each prints a line per step as it goes and a
+short record at the end (`--json`: the whole record as JSON on stdout, the steps on
+stderr), and exits 0, or 1 when the hardware fails (the error on stderr).
 
 These register into the `hw` group that drivers.farmbot.cli creates (`hw gantry`), or
 create it when they come first.
@@ -48,11 +52,11 @@ from drivers.farmbot.pty_server import PtyServer
 from drivers.tools.config import ToolsConfig
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
 from drivers.tools.errors import SequenceFailed, ToolConfigError, ToolError
-from drivers.tools.records import PartRecord, StepLog
+from drivers.tools.records import STEP_OBSERVER, PartRecord, StepLog, StepRecord
 from drivers.tools.toolkit import ToolKit, firmware_parameters
 from edge.errors import UserError
 
-PARTS = ("rotary", "shears", "nozzle", "depth")
+PARTS = ("rotary", "shears", "nozzle", "depth", "tool")
 log = logging.getLogger(__name__)
 
 
@@ -91,6 +95,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "shears": "orient, tilt, close, reopen and stow the shears (or a whole prune)",
         "nozzle": "give one dose of water (here, nothing mounted; or at a plant with --at-cm)",
         "depth": "measure the distance to the canopy",
+        "tool": "say what is on the tool mount; name it, return it to its slot",
     }
     for part in PARTS:
         sub = hw.add_parser(part, help=helps[part], description=helps[part])
@@ -112,6 +117,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         if part in ("nozzle", "depth"):
             sub.add_argument("--at-cm", type=_point, nargs=2, metavar=("X", "Y"),
                              help="where in the bed half, cm (default: where the gantry is)")
+        if part == "tool":
+            sub.add_argument("--mounted", metavar="NAME",
+                             help="the tool that is on the mount (a rack tool's name, or "
+                                  "'none'); checked with the verification pin")
+            sub.add_argument("--return", dest="return_tool", action="store_true",
+                             help="then put the named tool back in its slot")
         sub.set_defaults(func=run_hw_part, hw_part=part)
 
 
@@ -126,14 +137,18 @@ def _common(sub: argparse.ArgumentParser) -> None:
     sub.add_argument("--y-max-mm", type=float, default=1400.0)
     sub.add_argument("--z-safe-mm", type=float, default=0.0)
     sub.add_argument("--z-soil-mm", type=float, default=-500.0)
-    sub.add_argument("--preset", choices=sorted(P.PRESETS), default="genesis-encoders",
-                     help="firmware parameters to upload (default genesis-encoders)")
+    sub.add_argument("--preset", choices=sorted(P.PRESETS), default=P.DEFAULT_PRESET,
+                     help=f"firmware parameters to upload (default {P.DEFAULT_PRESET}: "
+                          "encoders; express: stall detection; defaults: none)")
     sub.add_argument("--time-scale", type=_positive, default=1.0, metavar="N",
                      help="the firmware clock's speed-up (an emulator's --time-scale)")
     sub.add_argument("--timeout-s", type=_positive, default=30.0,
                      help="how long to wait for the firmware to be ready (default 30)")
     sub.add_argument("--emulated-depth-cm", type=_positive, default=20.0,
-                     help="with --port emulator: the canopy distance the sensor sees")
+                     help="with --port emulator: the canopy distance the sensor sees "
+                          "(default 20)")
+    sub.add_argument("--json", action="store_true",
+                     help="print the whole record as JSON (the steps go to stderr)")
 
 
 def load_config(path: Path | None, gpio: str | None) -> ToolsConfig:
@@ -175,12 +190,24 @@ def run_hw_part(args: argparse.Namespace) -> int:
     variant = getattr(args, "variant", None)
     if variant is not None and variant not in config.rotary.variants:
         raise UserError(f"--variant {variant}: unknown ({sorted(config.rotary.variants)})")
+    mounted = getattr(args, "mounted", None)
+    if mounted is not None and mounted != "none" and mounted not in config.slots():
+        raise UserError(f"--mounted {mounted}: not a tool of the rack ({sorted(config.slots())}"
+                        " or none)")
+    if getattr(args, "return_tool", False) and mounted in (None, "none"):
+        raise UserError("--return needs --mounted NAME: which tool to put back")
     check_port(args.port)
     parameters = {**P.PRESETS[args.preset], **firmware_parameters(config)}
+    out = sys.stderr if args.json else sys.stdout
+
+    def show(what: str, step: StepRecord) -> None:
+        print(step_line(step), file=out, flush=True)
+
+    token = STEP_OBSERVER.set(show)
     try:
         record = _run_cancellable(_hw_part(args, config, limits, parameters))
     except SequenceFailed as exc:
-        print(json.dumps(exc.record.to_dict(), indent=2))
+        report(args, exc.record.to_dict())
         print(f"polyprune hw {args.hw_part}: {exc}", file=sys.stderr)
         return 1
     except (ToolConfigError, LimitError) as exc:
@@ -188,8 +215,38 @@ def run_hw_part(args: argparse.Namespace) -> int:
     except (FarmbotError, ToolError) as exc:
         print(f"polyprune hw {args.hw_part}: {exc}", file=sys.stderr)
         return 1
-    print(json.dumps(record, indent=2))
+    finally:
+        STEP_OBSERVER.reset(token)
+    report(args, record)
     return 0
+
+
+def step_line(step: StepRecord) -> str:
+    """One printed line for a step: name, ok, duration and its plain details."""
+    plain = {k: v for k, v in step.detail.items() if isinstance(v, str | int | float | bool)}
+    details = "".join(f" {k}={v:.4g}" if isinstance(v, float) else f" {k}={v}"
+                      for k, v in plain.items())
+    actions = step.detail.get("actions")
+    if actions:
+        details += " (" + ", ".join(map(str, actions)) + ")"
+    status = "ok" if step.ok else f"FAILED: {step.error}"
+    return f"  {step.name}: {status} in {step.duration_s:.2f} s{details}"
+
+
+def report(args: argparse.Namespace, record: dict[str, Any]) -> None:
+    """The record: all of it as JSON with --json, else one short line."""
+    if args.json:
+        print(json.dumps(record, indent=2))
+        return
+    what = record.get("part") or record.get("tool") or args.hw_part
+    extra = ""
+    for key in ("depth_cm", "total_ml", "mounted"):
+        if record.get(key) is not None:
+            extra += f", {key} {record[key]}"
+    error = f": {record['error']}" if record.get("error") else ""
+    print(f"hw {args.hw_part} ({what}): {record.get('outcome', 'done')} in "
+          f"{record.get('duration_s', 0.0):.1f} s, {len(record.get('steps', ()))} steps"
+          f"{extra}{error}")
 
 
 def _run_cancellable(coroutine: Awaitable[dict[str, Any]]) -> dict[str, Any]:
@@ -225,7 +282,11 @@ async def _hw_part(args: argparse.Namespace, config: ToolsConfig, limits: Gantry
         link = FarmbotLink(LinkConfig(port, parameters=parameters, time_scale=args.time_scale,
                                       home_at_start=("z", "y", "x")))
         stack.push_async_callback(link.close)
+        out = sys.stderr if args.json else sys.stdout
+        print(f"  connect {port}: ...", file=out, flush=True)
         await link.start(timeout_s=args.timeout_s)
+        print(f"  connect: firmware {link.version}, homed "
+              f"{''.join(sorted(link.known_axes)) or 'nothing'}", file=out, flush=True)
         gantry = Gantry(link, limits)
         tools = ToolKit(gantry, config)
         stack.push_async_callback(tools.shutdown)
@@ -314,6 +375,26 @@ async def _nozzle(tools: ToolKit, args: argparse.Namespace) -> dict[str, Any]:
     return await _exercise("nozzle", tools, body)
 
 
+async def _tool(tools: ToolKit, args: argparse.Namespace) -> dict[str, Any]:
+    found: dict[str, Any] = {}
+
+    async def body(steps: StepLog) -> None:
+        async with steps.step("read the tool pin") as detail:
+            detail["tool_present"] = await tools.rack.tool_present()
+            detail["known_as"] = str(tools.tool_on_mount)
+        if args.mounted is not None:
+            name = None if args.mounted == "none" else args.mounted
+            async with steps.step("name the tool", mounted=args.mounted):
+                await tools.name_tool(name)
+        if args.return_tool:
+            async with steps.step("return tool", tool=args.mounted):
+                await tools.rack.unmount()
+        found["mounted"] = str(tools.tool_on_mount)
+
+    record = await _exercise("tool", tools, body)
+    return {**record, **found}
+
+
 async def _depth(tools: ToolKit, args: argparse.Namespace) -> dict[str, Any]:
     async def body(steps: StepLog) -> None:
         if args.at_cm is not None:
@@ -329,5 +410,5 @@ async def _depth(tools: ToolKit, args: argparse.Namespace) -> dict[str, Any]:
 
 
 _EXERCISES: dict[str, Callable[[ToolKit, argparse.Namespace], Awaitable[dict[str, Any]]]] = {
-    "rotary": _rotary, "shears": _shears, "nozzle": _nozzle, "depth": _depth,
+    "rotary": _rotary, "shears": _shears, "nozzle": _nozzle, "depth": _depth, "tool": _tool,
 }

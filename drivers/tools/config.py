@@ -20,8 +20,10 @@ half in gantry mm. Servo angles are the servo's own degrees (0-180).
 The defaults follow the paper's garden (the research code's FarmBot pins): rotary relay on
 pin 48, water valve on pin 8, depth sensor on analog pin 54, shears servos on 5 (closing),
 11 (cut angle) and 6 (tilt), tools in a rack on the west side (x near 0), 3.5 s of valve
-for a 200 mL dose. Positions (slots, bed-half origins, tool and sensor offsets) are
-placeholders of the right order: measure them on the machine and configure them.
+for a 200 mL dose. Positions (slots, bed-half origins, tool and sensor offsets), the depth
+curve and the flow are placeholders of the right order: measure them on the machine,
+configure them, and mark each `measured = true` (`calibration_measured`, `flow_measured`):
+until then a service on a real FarmBot does not move it (edge.app.commissioning).
 """
 
 from __future__ import annotations
@@ -134,12 +136,14 @@ AnalogInputConfig = Annotated[FirmwareAnalogInput | Mcp3008Input, Field(discrimi
 
 
 class BedHalf(_Model):
-    """Where a bed half's origin (0, 0) cm lies in gantry coordinates, mm; its size, cm."""
+    """Where a bed half's origin (0, 0) cm lies in gantry coordinates, mm; its size, cm.
+    `measured`: the origin was measured on the machine (not a placeholder)."""
 
     origin_x_mm: float = Field(ge=-10_000, le=10_000)
     origin_y_mm: float = Field(ge=-10_000, le=10_000)
     size_x_cm: float = Field(150.0, gt=0, le=1000)
     size_y_cm: float = Field(150.0, gt=0, le=1000)
+    measured: bool = Field(False, description="the origin was measured on this machine")
 
 
 def _default_halves() -> dict[str, BedHalf]:
@@ -178,6 +182,7 @@ class ToolSlot(_Model):
     pull_out_dx_mm: float = Field(100.0, ge=-300, le=300)
     pull_out_dy_mm: float = Field(0.0, ge=-300, le=300)
     speed_pct: float = Field(30.0, gt=0, le=100, description="speed of the docking moves")
+    measured: bool = Field(False, description="the slot was measured on this machine")
 
 
 # -- parts -----------------------------------------------------------------------------------
@@ -283,6 +288,8 @@ class DepthConfig(_Model):
                               description="a canopy beyond max_cm: lower this often and "
                                           "measure again")
     descent_cm: float = Field(15.0, gt=0, le=100, description="how far each descent lowers")
+    calibration_measured: bool = Field(False, description="the pairs were measured with "
+                                                          "this sensor")
 
     @model_validator(mode="after")
     def _checks(self) -> DepthConfig:
@@ -315,6 +322,8 @@ class NozzleConfig(_Model):
     dose_z_mm: float = Field(-100.0, le=0, description="nozzle height while watering, mm")
     slot: ToolSlot | None = ToolSlot(x_mm=20.0, y_mm=100.0, z_mm=-350.0)
     geometry: ToolGeometry = ToolGeometry()
+    flow_measured: bool = Field(False, description="flow_ml_per_s was measured (a dose into "
+                                                   "a measuring cup)")
 
     @model_validator(mode="after")
     def _checks(self) -> NozzleConfig:

@@ -76,9 +76,26 @@ class ToolRack:
             self.mounted = UNKNOWN
             raise ToolMountError(
                 f"a tool is on the UTM (pin {self.verification_pin} reads 0) but which one is "
-                f"unknown: put it back in its slot by hand, or name it"
+                f"unknown: put it back in its slot by hand, or name it (MQTT cmd/tool "
+                f'{{"mounted": NAME}}, or polyprune hw tool --mounted NAME)'
             )
         return self.mounted
+
+    async def name(self, name: str | None) -> str | None:
+        """The operator says which tool is on the UTM (None: none), checked with the pin:
+        ToolMountError when the pin says otherwise. Returns the name."""
+        if name is not None:
+            self.slot(name)
+        present = await self.tool_present()
+        if name is None and present:
+            raise ToolMountError(f"pin {self.verification_pin} reads 0: a tool is on the UTM; "
+                                 f"name it, or take it off by hand first")
+        if name is not None and not present:
+            raise ToolMountError(f"pin {self.verification_pin} reads 1: no tool is on the "
+                                 f"UTM, so it is not {name}")
+        self.mounted = name
+        log.info("the operator says the UTM holds %s", name or "nothing")
+        return name
 
     async def ensure(self, name: str | None) -> list[str]:
         """Have `name` (or nothing, with None) on the UTM; the actions taken."""

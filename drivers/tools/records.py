@@ -8,15 +8,21 @@ of the sequence (monotonic clock); `started_at` is the wall-clock start (UTC, IS
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import datetime
 import logging
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 Outcome = Literal["done", "failed", "cancelled", "estopped"]
+
+# Who watches the steps as they end in this context: `observer(what, step)`. The bring-up
+# commands (`polyprune hw ...`) print each step with it; the service sets none.
+STEP_OBSERVER: contextvars.ContextVar[Callable[[str, StepRecord], None] | None] = \
+    contextvars.ContextVar("step_observer", default=None)
 
 
 class _JsonRecord:
@@ -125,12 +131,21 @@ class StepLog:
         try:
             yield detail
         except BaseException as exc:
-            self.steps.append(StepRecord(name, start, self.elapsed_s() - start, False,
-                                         detail, f"{type(exc).__name__}: {exc}"))
+            self._add(StepRecord(name, start, self.elapsed_s() - start, False, detail,
+                                 f"{type(exc).__name__}: {exc}"))
             self.logger.warning("%s: step %s failed after %.2f s: %s", self.what, name,
                                 self.elapsed_s() - start, exc)
             raise
-        self.steps.append(StepRecord(name, start, self.elapsed_s() - start, True, detail))
+        self._add(StepRecord(name, start, self.elapsed_s() - start, True, detail))
         self.current = None
         self.logger.info("%s: %s %s (%.2f s)", self.what, name, detail or "",
                          self.elapsed_s() - start)
+
+    def _add(self, step: StepRecord) -> None:
+        self.steps.append(step)
+        observer = STEP_OBSERVER.get()
+        if observer is not None:
+            try:
+                observer(self.what, step)
+            except Exception:
+                self.logger.exception("step observer failed")

@@ -41,7 +41,12 @@ from drivers.farmbot.gantry import Gantry
 from drivers.farmbot.link import LinkState
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthReading, DepthSensor
-from drivers.tools.errors import DepthOutOfRange, SequenceFailed, ToolConfigError
+from drivers.tools.errors import (
+    DepthOutOfRange,
+    SequenceFailed,
+    ToolConfigError,
+    ToolMountError,
+)
 from drivers.tools.geometry import (
     BedTransform,
     cut_height,
@@ -184,13 +189,30 @@ class ToolKit:
 
     async def prepare(self, mounted: str | None = None) -> None:
         """Pins in their modes and safe states, the valve's pin guard, the shears stowed,
-        and what is on the UTM settled (`mounted`: which tool it is if the pin sees one)."""
+        and what is on the UTM settled (`mounted`: which tool it is if the pin sees one).
+
+        A tool on the UTM that nobody named leaves `rack.mounted` unknown ("?"): the tools
+        are safe, and sequences that need the rack fail until name_tool() names it."""
         for part in self._parts:
             await part.prepare()
         await self.nozzle.prepare(self.gantry)
         await self.shears.stow()
         await self.rack.prepare()
-        await self.rack.identify(mounted)
+        try:
+            await self.rack.identify(mounted)
+        except ToolMountError as exc:
+            log.error("%s", exc)
+
+    @property
+    def tool_on_mount(self) -> str | None:
+        """The tool on the UTM: its name, None for none, "?" when which one is unknown."""
+        return self.rack.mounted
+
+    async def name_tool(self, name: str | None) -> str | None:
+        """The operator names the tool on the UTM (None: none), checked with the tool
+        verification pin (ToolMountError when it says otherwise), between sequences."""
+        async with self._sequence:
+            return await self.rack.name(name)
 
     async def make_safe(self) -> list[str]:
         """Motor off, valve closed, closer stopped, shears stowed; each tried. The failures."""

@@ -49,6 +49,7 @@ from edge.app.commands import (
     CorrectCommand,
     IrrigateCommand,
     PruneCommand,
+    ToolCommand,
     parse_command,
     reply,
 )
@@ -138,7 +139,8 @@ class GardenApp:
                  prune_model: PrunePointModel | None = None,
                  onboard: CameraSource | None = None,
                  onboard_model: OnboardCameraModel | None = None, mqtt: bool = True,
-                 notify: Callable[[str], None] | None = None) -> None:
+                 notify: Callable[[str], None] | None = None,
+                 missing_measurements: list[str] | None = None) -> None:
         self.config = config
         self.clock = clock
         self.machinery = machinery
@@ -157,6 +159,7 @@ class GardenApp:
         self._onboard_seen: tuple[tuple[float, float], np.ndarray] | None = None
         self.schedule = GardenSchedule(config.garden, config.schedule)
         self.machine = Machine()
+        self.machine.missing = list(missing_measurements or [])
         self.worker = Worker()
         self.status = Status()
         self.cycle = config.garden.cycle
@@ -198,7 +201,13 @@ class GardenApp:
         self.machinery.on_link_state(self._on_link_state)
         self._record_missed(self.clock.now())
         await self._j(lambda: None)  # the missed days are written before the app runs
-        self.machine.to(AppState.IDLE, "hardware up")
+        if self.machine.missing:
+            log.error("not commissioned: nothing will move until these are measured and "
+                      "marked in the configuration: %s", "; ".join(self.machine.missing))
+            self.machine.to(AppState.NOT_COMMISSIONED, "not commissioned")
+            self._event("not commissioned", missing=self.machine.missing)
+        else:
+            self.machine.to(AppState.IDLE, "hardware up")
         self._tasks = [asyncio.create_task(self._scheduler(), name="scheduler"),
                        asyncio.create_task(self._health(), name="health")]
 
@@ -259,8 +268,12 @@ class GardenApp:
         """The retained state document."""
         now = self.clock.now()
         position = self.machinery.position_mm()
+        tool = self.machinery.tool_on_mount()
         return {
             "state": self.machine.state.value,
+            "operator_needed": self._operator_needed(tool),
+            "tool": tool,
+            "missing_measurements": self.machine.missing,
             "paused_from": self.machine.paused_from.value if self.machine.paused_from else None,
             "cycle": self.cycle,
             "cycle_day": self.schedule.day_of(now),
@@ -271,6 +284,19 @@ class GardenApp:
             "last_error": self.status.last_error,
             "at": now.isoformat(timespec="seconds"),
         }
+
+    def _operator_needed(self, tool: str | None) -> str | None:
+        """What an operator must do before the garden can go on, None when nothing."""
+        if self.machine.state == AppState.NOT_COMMISSIONED:
+            return "commission the machine: measure what missing_measurements lists"
+        if tool == "?":
+            return ('a tool is on the UTM but which one is unknown: name it with cmd/tool '
+                    '{"mounted": NAME}, or take it off and send {"mounted": null}')
+        waiting = sorted(plant for plant, f in self._corrections.items() if not f.done())
+        if waiting:
+            return f"servoing failed: correct or skip the cut of {', '.join(waiting)} " \
+                   "(cmd/correct)"
+        return None
 
     def _publish_state(self) -> None:
         if self.mqtt is not None:
@@ -362,6 +388,10 @@ class GardenApp:
         elif name == "capture":
             self._reply(name, reply(name, "accepted", cid))
             self._spawn(name, cid, self._commanded(self._capture_action))
+        elif name == "tool":
+            assert isinstance(command, ToolCommand)
+            self._reply(name, reply(name, "accepted", cid))
+            self._spawn(name, cid, self._name_tool(command.mounted))
         elif name == "irrigate":
             assert isinstance(command, IrrigateCommand)
             unknown = [p for p in command.plants or [] if p not in self._plant_ids()]
@@ -380,6 +410,14 @@ class GardenApp:
             self._spawn(name, cid, self._commanded(
                 lambda day: self.prune_session(day, plant=command.plant, rate=command.rate,
                                                tool=command.tool, manual=True)))
+
+    async def _name_tool(self, mounted: str | None) -> dict[str, Any]:
+        try:
+            name = await self.machinery.name_tool(mounted)
+        finally:
+            self._publish_state()
+        self._event("tool named", mounted=name)
+        return {"mounted": name}
 
     def _correct(self, command: CorrectCommand) -> None:
         """An operator's answer to a cut waiting after failed servoing: a point or skip."""
@@ -471,7 +509,7 @@ class GardenApp:
 
     def _enter_estop(self, reason: str) -> None:
         self._resume.set()
-        if self.machine.state != AppState.STOPPING:
+        if self.machine.state not in (AppState.STOPPING, AppState.NOT_COMMISSIONED):
             self.machine.to(AppState.ESTOPPED, reason)
         self._cancel_action()
 

@@ -65,8 +65,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            "shears 0)")
     demo.set_defaults(func=_demo)
 
-    check = subparsers.add_parser("check-config", help="validate a configuration file")
-    check.add_argument("file", type=Path)
+    check = subparsers.add_parser(
+        "check-config", help="validate a configuration file as `run` would",
+        description="Check a configuration as `polyprune run` would, without opening any "
+                    "hardware: the file's keys and values, the placement and parameter set, "
+                    "the model files and their cards, the cameras and the FarmBot port. "
+                    "Lists what is still to be measured before the machine may move (not "
+                    "commissioned). Exit 0 when `run` can start, else 2 with every problem.")
+    check.add_argument("file", type=Path, help="the TOML configuration")
     check.set_defaults(func=_check)
 
     journal = subparsers.add_parser("journal", help="list and export the garden journal")
@@ -143,10 +149,19 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
+    from edge.app.preflight import preflight
+
     config = load_config(args.file)
+    problems, notes = preflight(config, args.file.parent)
+    if problems:
+        raise UserError("\n".join(f"{args.file}: {problem}" for problem in problems))
+    for note in notes:
+        print(f"{args.file}: {note}")
+    commissioned = not any(note.startswith("not commissioned") for note in notes)
     print(f"{args.file}: ok (garden {config.garden.id}, cycle {config.garden.cycle} from "
-          f"{config.garden.cycle_start}, farmbot {config.hardware.farmbot}, camera "
-          f"{config.camera.source})")
+          f"{config.garden.cycle_start}, farmbot {config.hardware.farmbot} "
+          f"({config.hardware.firmware.preset}), camera {config.camera.source}"
+          f"{'' if commissioned else '; not commissioned: the service will not move it'})")
     return 0
 
 

@@ -55,6 +55,13 @@ class CorrectCommand(_Command):
         return self
 
 
+class ToolCommand(_Command):
+    """The operator says which tool is on the UTM: a tool's name, or null for none (after
+    taking it off by hand). Checked with the tool verification pin."""
+
+    mounted: str | None = Field(..., min_length=1, max_length=64)
+
+
 class PlainCommand(_Command):
     """pause, resume, estop, unlock, capture: no arguments."""
 
@@ -68,6 +75,7 @@ MODELS: dict[str, type[_Command]] = {
     "unlock": PlainCommand,
     "capture": PlainCommand,
     "correct": CorrectCommand,
+    "tool": ToolCommand,
 }
 
 

@@ -25,8 +25,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from drivers.farmbot import params as P
 from drivers.sim.world import DEFAULT_CUT_MODELS, CutModel
 from drivers.tools.config import ToolsConfig
+from drivers.tools.parts import pin_guard_parameters
 from edge.errors import UserError
 from edge.perception.servo import OverheadCalibration
 
@@ -143,6 +145,45 @@ class MqttConfig(_Model):
         return self
 
 
+class FirmwareConfig(_Model):
+    """The FarmBot firmware's parameters, uploaded after every reset of the board.
+
+    `preset`: `genesis` (encoders), `express` (the drivers' stall detection) or `defaults`
+    (the firmware's own; nothing finds home). `parameters`: overrides by the firmware's
+    parameter names (`MOVEMENT_MAX_SPD_X = 800`), each checked against its range. The tools
+    add the pin guard of the water valve (drivers.tools).
+    """
+
+    preset: str = Field(P.DEFAULT_PRESET, description="genesis | express | defaults")
+    parameters: dict[str, int] = Field(default_factory=dict,
+                                       description="NAME = value, over the preset")
+
+    @field_validator("preset")
+    @classmethod
+    def _preset(cls, value: str) -> str:
+        if value not in P.PRESETS:
+            raise ValueError(f"unknown preset {value!r} (use {', '.join(sorted(P.PRESETS))})")
+        return value
+
+    @field_validator("parameters")
+    @classmethod
+    def _parameters(cls, value: dict[str, int]) -> dict[str, int]:
+        for name, number in value.items():
+            try:
+                pid = P.check_value(name, number)
+            except KeyError:
+                raise ValueError(f"{name}: not a firmware parameter (use the firmware's "
+                                 f"names, e.g. MOVEMENT_MAX_SPD_X)") from None
+            if pid in P.MANAGED:
+                raise ValueError(f"{name}: the link sets it itself")
+        return value
+
+    def values(self) -> dict[int, int]:
+        """Parameter id -> value: the preset with the overrides."""
+        return {**P.PRESETS[self.preset],
+                **{P.param_id(name): number for name, number in self.parameters.items()}}
+
+
 class HardwareConfig(_Model):
     """Which FarmBot and which GPIO: real ones or the emulated twin."""
 
@@ -156,6 +197,9 @@ class HardwareConfig(_Model):
     z_soil_mm: float = Field(-450.0, ge=-2000, lt=0)
     z_safe_mm: float = Field(0.0, ge=-2000, le=0)
     home_at_start: bool = True
+    homing_timeout_s: float = Field(300.0, gt=0, le=3600,
+                                    description="the longest one axis may take to home, s")
+    firmware: FirmwareConfig = FirmwareConfig()
     canopy_cm: float = Field(30.0, gt=0, le=200,
                              description="emulator: what the depth sensor sees, cm")
 
@@ -339,6 +383,11 @@ class AppConfig(_Model):
         if self.schedule.prune_first_day >= self.garden.cycle_days:
             raise ValueError("schedule.prune_first_day must lie inside the cycle "
                              "(below garden.cycle_days)")
+        for pid, value in pin_guard_parameters(self.tools.nozzle).items():
+            name = P.BY_ID[pid].name
+            if self.hardware.firmware.parameters.get(name, value) != value:
+                raise ValueError(f"hardware.firmware.parameters.{name}: the water valve's pin "
+                                 f"guard needs {value} (tools.nozzle)")
         return self
 
     def data_path(self, path: Path) -> Path:

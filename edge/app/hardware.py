@@ -16,7 +16,6 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
-from drivers.farmbot import params as P
 from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator, Geometry
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig
@@ -68,6 +67,15 @@ class Machinery(Protocol):
 
     def position_mm(self) -> tuple[float, float, float] | None:
         """The gantry's last known position (x, y, z) mm."""
+        ...
+
+    def tool_on_mount(self) -> str | None:
+        """The tool on the UTM: its name, None for none, "?" when which one is unknown."""
+        ...
+
+    async def name_tool(self, name: str | None) -> str | None:
+        """The operator says which tool is on the UTM (None: none); checked with the
+        verification pin (ToolMountError when it says otherwise)."""
         ...
 
     def on_link_state(self, listener: Callable[[str], None]) -> None:
@@ -123,11 +131,12 @@ class Hardware:
             port = f"serial://{self.server.path}"
             self.rack_twin = RackTwin(self.emulator, self.tools_config.slots(),
                                       verification_pin=self.tools_config.tool_verification_pin)
-        parameters = {**P.GENESIS_ENCODERS, **firmware_parameters(self.tools_config)}
+        parameters = {**hw.firmware.values(), **firmware_parameters(self.tools_config)}
         options: dict[str, Any] = {
             "parameters": parameters,
             "home_at_start": ("z", "y", "x") if hw.home_at_start else (),
             "time_scale": hw.time_scale if self.emulated else 1.0,
+            "homing_timeout_s": hw.homing_timeout_s,
             **self.link_overrides,
         }
         self.link = FarmbotLink(LinkConfig(port, **options))
@@ -206,6 +215,14 @@ class Hardware:
         if self.link is None or self.link.position is None:
             return None
         return self.link.position.as_tuple()
+
+    def tool_on_mount(self) -> str | None:
+        """The tool on the UTM (ToolKit.tool_on_mount); None before the tools are up."""
+        return self.tools.tool_on_mount if self.tools is not None else None
+
+    async def name_tool(self, name: str | None) -> str | None:
+        """ToolKit.name_tool."""
+        return await self._need().name_tool(name)
 
     def on_link_state(self, listener: Callable[[str], None]) -> None:
         """Forward link state changes (LinkState values) to `listener`."""

@@ -1,6 +1,8 @@
 """The application's explicit states, the legal transitions, and which command each allows.
 
     starting -> idle                         hardware up
+    starting -> not-commissioned             a real machine whose measurements are missing:
+                                             nothing moves; only a stop leaves it
     idle -> irrigating | sensing | pruning   scheduled or commanded work
     sensing -> planning -> pruning -> idle   a prune session (planning: policy + points)
     irrigating | sensing | planning | pruning -> paused -> (back where it was)
@@ -23,6 +25,7 @@ class AppState(enum.StrEnum):
     """The service's state (published in `.../state`)."""
 
     STARTING = "starting"
+    NOT_COMMISSIONED = "not-commissioned"
     IDLE = "idle"
     IRRIGATING = "irrigating"
     SENSING = "sensing"
@@ -37,7 +40,8 @@ class AppState(enum.StrEnum):
 S = AppState
 WORKING = frozenset({S.IRRIGATING, S.SENSING, S.PLANNING, S.PRUNING})
 TRANSITIONS: dict[AppState, frozenset[AppState]] = {
-    S.STARTING: frozenset({S.IDLE, S.FAULT, S.ESTOPPED, S.STOPPING}),
+    S.STARTING: frozenset({S.IDLE, S.NOT_COMMISSIONED, S.FAULT, S.ESTOPPED, S.STOPPING}),
+    S.NOT_COMMISSIONED: frozenset({S.STOPPING}),
     S.IDLE: frozenset({S.IRRIGATING, S.SENSING, S.PLANNING, S.PRUNING, S.ESTOPPED, S.FAULT,
                        S.STOPPING}),
     S.IRRIGATING: frozenset({S.IDLE, S.PAUSED, S.ESTOPPED, S.FAULT, S.STOPPING}),
@@ -50,7 +54,7 @@ TRANSITIONS: dict[AppState, frozenset[AppState]] = {
     S.FAULT: frozenset({S.IDLE, S.ESTOPPED, S.STOPPING}),
     S.STOPPING: frozenset(),
 }
-COMMANDS = ("prune", "irrigate", "pause", "resume", "estop", "unlock", "capture")
+COMMANDS = ("prune", "irrigate", "pause", "resume", "estop", "unlock", "capture", "tool")
 
 
 class IllegalTransition(RuntimeError):
@@ -64,6 +68,7 @@ class Machine:
     def __init__(self) -> None:
         self.state = AppState.STARTING
         self.paused_from: AppState | None = None
+        self.missing: list[str] = []  # what a not-commissioned machine still needs measured
         self._listeners: list[Callable[[AppState, AppState, str], None]] = []
 
     def listen(self, listener: Callable[[AppState, AppState, str], None]) -> None:
@@ -101,6 +106,9 @@ class Machine:
             return None
         if state == AppState.STOPPING:
             return f"cannot {command}: the service is stopping"
+        if state == AppState.NOT_COMMISSIONED:
+            return (f"cannot {command}: the machine is not commissioned (still to measure: "
+                    + "; ".join(self.missing) + ")")
         if command == "unlock":
             if state not in (AppState.ESTOPPED, AppState.FAULT):
                 return f"cannot unlock while {state}: nothing to unlock"

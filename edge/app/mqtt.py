@@ -6,7 +6,8 @@ Topics (`base` = `<prefix>/<garden id>`):
     base/state              retained JSON: machine state, cycle day, action, plant, gantry
                             position, last metrics, last error
     base/event              one JSON message per action (qos 1)
-    base/cmd/<name>         commands (prune, irrigate, pause, resume, estop, unlock, capture)
+    base/cmd/<name>         commands (prune, irrigate, pause, resume, estop, unlock, capture,
+                            correct, tool)
     base/cmd/<name>/result  replies: accepted / refused (reason) / done / failed / error
     <discovery>/device/<node>/config   Home Assistant device discovery (retained), sent on
                             every connect and again when `<discovery>/status` is "online"
@@ -63,6 +64,7 @@ class MqttBridge:
         self._lock = threading.Lock()
         self.connected = threading.Event()
         self.connections = 0
+        self.failed_attempts = 0  # connection attempts that failed since the last success
         self._stopping = False
         client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=self.client_id,
                              protocol=mqtt.MQTTv311, clean_session=True)
@@ -78,6 +80,7 @@ class MqttBridge:
         client.will_set(self.availability_topic, "offline", qos=1, retain=True)
         client.reconnect_delay_set(config.reconnect_min_s, config.reconnect_max_s)  # type: ignore[arg-type]
         client.on_connect = self._on_connect
+        client.on_connect_fail = self._on_connect_fail
         client.on_disconnect = self._on_disconnect
         client.on_message = self._on_message
         client.on_socket_open = _no_delay
@@ -146,6 +149,8 @@ class MqttBridge:
         for key in cmps.values():
             key["stat_t"] = self.state_topic
         for name in COMMANDS:
+            if name == "tool":  # takes an argument: not a button
+                continue
             cmps[f"cmd_{name}"] = {"p": "button", "name": name.capitalize(),
                                    "cmd_t": f"{self.base}/cmd/{name}", "pl_prs": ""}
         for name, comp in cmps.items():
@@ -175,6 +180,7 @@ class MqttBridge:
                       self.config.port, reason)
             return
         self.connections += 1
+        self.failed_attempts = 0
         log.info("MQTT connected to %s:%d", self.config.host, self.config.port)
         client.subscribe([(f"{self.base}/cmd/+", 1),
                           (f"{self.config.discovery_prefix}/status", 1)])
@@ -189,6 +195,12 @@ class MqttBridge:
         for topic, payload in pending:
             client.publish(topic, payload, qos=1)
         self.connected.set()
+
+    def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
+        self.failed_attempts += 1
+        log.error("MQTT broker %s:%d cannot be reached (attempt %d); trying again in up to "
+                  "%g s (events wait meanwhile)", self.config.host, self.config.port,
+                  self.failed_attempts, self.config.reconnect_max_s)
 
     def _on_disconnect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any,
                        properties: Any) -> None:

@@ -25,13 +25,14 @@ from drivers.sim import OnboardCamera
 from drivers.sim.world import GardenWorld
 from edge.app.app import GardenApp
 from edge.app.clock import Clock, WallClock
+from edge.app.commissioning import UncommissionedMachinery, missing_measurements
 from edge.app.config import AppConfig
 from edge.app.estimator import EstimationError, TrackingEstimator
 from edge.app.hardware import Hardware
 from edge.app.journal import Journal
+from edge.app.preflight import model_path, resolve_placement
 from edge.app.schedule import GardenSchedule
 from edge.errors import UserError
-from edge.garden.state import PLACEMENTS, Placement, load_placement
 from edge.garden.types import ParameterSet, load_parameter_set
 from edge.perception.model_card import ModelError
 from edge.perception.prunepoints import PrunePointModel
@@ -60,17 +61,6 @@ def sd_notify(text: str, environ: Mapping[str, str] | None = None) -> bool:
     return True
 
 
-def resolve_placement(config: AppConfig, base_dir: Path | None) -> Placement:
-    """The garden's placement: a packaged name, or a file (relative to the config's folder)."""
-    name = config.garden.placement
-    if name in PLACEMENTS:
-        return load_placement(name)
-    path = Path(name)
-    if not path.is_absolute() and base_dir is not None:
-        path = base_dir / path
-    return load_placement(path)
-
-
 async def build_app(config: AppConfig, *, clock: Clock | None = None,
                     base_dir: Path | None = None, link_overrides: Mapping[str, Any] | None = None,
                     pin_factory: Any = None) -> GardenApp:
@@ -84,6 +74,7 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
         raise
     journal = Journal(config.journal_path)
     hardware: Hardware | None = None
+    missing = missing_measurements(config)
     try:
         twin = None
         if config.camera.source == "twin":
@@ -102,19 +93,16 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
         camera = open_camera(config.camera.source, timeout_s=config.camera.timeout_s,
                              max_age_s=config.camera.max_age_s, auth=auth,
                              twin_render=twin.render if twin else None, now=clock.now)
-        def model_path(path: Path) -> Path:
-            return path if path.is_absolute() or base_dir is None else base_dir / path
-
         try:
             estimator = TrackingEstimator(
                 placement, params, segmentation=config.perception.segmentation,
                 tracker=config.perception.tracker,
-                model_path=model_path(config.perception.model),
+                model_path=model_path(config.perception.model, base_dir),
                 px_per_cm=config.camera.px_per_cm, flip_tta=config.perception.flip_tta)
             prune_model = None
             if config.perception.prune_points == "model":
                 prune_model = PrunePointModel.load(
-                    model_path(config.perception.prune_point_model))
+                    model_path(config.perception.prune_point_model, base_dir))
         except (EstimationError, ModelError, OSError) as exc:
             raise UserError(f"perception: {exc}") from None
         hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory,
@@ -140,11 +128,18 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
                 onboard = TwinSource(onboard_view, now=clock.now, encode=False)
             else:
                 onboard = open_camera(perception.onboard_camera, now=clock.now)
-        await hardware.start()
-        return GardenApp(config, clock=clock, machinery=hardware, camera=camera,
+        machinery: Hardware | UncommissionedMachinery = hardware
+        if missing:
+            # a real machine with placeholder coordinates: neither the FarmBot nor the tools
+            # are opened, so nothing can move or home until it is commissioned
+            machinery = UncommissionedMachinery(missing)
+        else:
+            await hardware.start()
+        return GardenApp(config, clock=clock, machinery=machinery, camera=camera,
                          estimator=estimator, journal=journal, placement=placement,
                          params=params, twin=twin, prune_model=prune_model,
-                         onboard=onboard, onboard_model=onboard_model, notify=sd_notify)
+                         onboard=onboard, onboard_model=onboard_model, notify=sd_notify,
+                         missing_measurements=missing)
     except BaseException:
         if hardware is not None:
             with contextlib.suppress(Exception):

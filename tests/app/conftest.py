@@ -210,7 +210,7 @@ def config_toml(data_dir: Path, port: int, *, extra: str = "", placement: str | 
                 camera: str = 'source = "twin"\ntwin_px_per_cm = 2.0\npx_per_cm = 2.0',
                 segmentation: str = "twin-truth", cycle_start: str = "2026-05-01",
                 cut_speed_pct: float = 100.0, prune_points: str = "baseline",
-                servo: bool = False) -> str:
+                servo: bool = False, farmbot: str = "emulator") -> str:
     """A fast test configuration as TOML text."""
     if placement is None:
         path = data_dir / "placement.json"
@@ -233,7 +233,7 @@ reconnect_min_s = 0.1
 reconnect_max_s = 0.5
 keepalive_s = 5
 [hardware]
-farmbot = "emulator"
+farmbot = "{farmbot}"
 gpio = "mock"
 time_scale = 100.0
 canopy_cm = 20.0

@@ -4,6 +4,7 @@ overrides for secrets, and `polyprune check-config`."""
 from __future__ import annotations
 
 import datetime as dt
+import re
 from pathlib import Path
 
 import pytest
@@ -33,9 +34,16 @@ def test_the_example_config_is_valid() -> None:
     assert config.journal_path == Path("/var/lib/polyprune/journal.sqlite")
 
 
+def installed_example(tmp_path: Path) -> Path:
+    """The example as install.sh puts it, with the models where this checkout has them."""
+    text = EXAMPLE.read_text().replace("/opt/polyprune/models/", f"{ROOT / 'models'}/")
+    return write(tmp_path, text.replace('"/var/lib/polyprune"', f'"{tmp_path / "data"}"'))
+
+
 def test_check_config_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["check-config", str(EXAMPLE)]) == 0
-    assert "ok" in capsys.readouterr().out
+    assert main(["check-config", str(installed_example(tmp_path))]) == 0
+    out = capsys.readouterr().out
+    assert "ok" in out and "not commissioned: the service will not move it" in out
     bad = write(tmp_path, '[garden]\ncycle_start = 2026-05-01\n[mqtt]\nport = 70000\n'
                           'colour = "red"\n')
     assert main(["check-config", str(bad)]) != 0
@@ -110,3 +118,60 @@ def test_the_twin_cut_models_come_from_the_configuration() -> None:
     healing = half_config(DemoOptions(tool="shears", recovery_days=3, out=Path("unused")),
                           "pruned", "right", "analytic")
     assert healing.twin.cut_models()["shears"].recovery_days == 3
+
+
+def test_check_config_lists_what_is_still_to_be_measured(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["check-config", str(installed_example(tmp_path))]) == 0
+    notes = [line for line in capsys.readouterr().out.splitlines() if "not commissioned:" in line]
+    for key in ("tools.halves.left", "tools.rotary.variants.rotary_x.slot",
+                "tools.rotary.variants.rotary_y.slot", "tools.nozzle.slot", "camera.calibration",
+                "tools.depth.calibration", "tools.nozzle.flow_ml_per_s"):
+        assert any(f"not commissioned: {key}:" in line for line in notes), key
+
+
+def test_check_config_checks_what_run_needs(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """An unreadable placement, a missing model, a camera folder that is not there: run would
+    stop at each, so check-config does too (exit 2, every problem named)."""
+    placement = tmp_path / "bed.json"
+    placement.write_text("{not json")
+    text = installed_example(tmp_path).read_text()
+    text = text.replace('placement = "paper-20"', f'placement = "{placement}"')
+    text = text.replace(f"{ROOT / 'models'}/segmentation.onnx", str(tmp_path / "none.onnx"))
+    text = text.replace('source = "http://camera.garden.lan/snapshot.jpg"',
+                        f'source = "dir:{tmp_path / "no-such-folder"}"')
+    bad = write(tmp_path, text)
+    assert main(["check-config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: garden.placement: {placement}: not valid JSON" in err
+    assert f"{bad}: perception.model: model card {tmp_path / 'none.json'} cannot be read" in err
+    assert f"{bad}: camera.source: the folder {tmp_path / 'no-such-folder'} does not exist" \
+        in err
+
+
+def test_the_firmware_parameters_are_configuration(tmp_path: Path) -> None:
+    from drivers.farmbot import params as P
+
+    base = "[garden]\ncycle_start = 2026-05-01\n[hardware.firmware]\n"
+    genesis = load_config(write(tmp_path, base), env={}).hardware.firmware
+    assert genesis.values() == P.GENESIS_ENCODERS
+    express = load_config(write(tmp_path, base + 'preset = "express"\n'
+                                "[hardware.firmware.parameters]\nMOVEMENT_MAX_SPD_X = 800\n"),
+                          env={}).hardware.firmware
+    assert express.values()[P.MAX_SPD_X] == 800
+    assert express.values()[85] == 30  # the Express's stall detection
+    for extra, expected in (
+        ('preset = "mega"\n', "hardware.firmware.preset: unknown preset 'mega'"),
+        ("[hardware.firmware.parameters]\nMOVEMENT_MAX_SPEED_X = 1\n",
+         "MOVEMENT_MAX_SPEED_X: not a firmware parameter"),
+        ("[hardware.firmware.parameters]\nMOVEMENT_STEP_PER_MM_X = 0\n",
+         "MOVEMENT_STEP_PER_MM_X (55): 0 outside 1..32767"),
+        ("[hardware.firmware.parameters]\nPARAM_CONFIG_OK = 1\n",
+         "PARAM_CONFIG_OK: the link sets it itself"),
+        ("[hardware.firmware.parameters]\nPIN_GUARD_1_TIME_OUT = 600\n",
+         "PIN_GUARD_1_TIME_OUT: the water valve's pin guard needs 11"),
+    ):
+        with pytest.raises(UserError, match=re.escape(expected)):
+            load_config(write(tmp_path, base + extra), env={})

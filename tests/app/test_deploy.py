@@ -41,7 +41,8 @@ def unit_for_this_machine(tmp_path: Path) -> Path:
 
 def test_unit_settings() -> None:
     text = (DEPLOY / "polyprune.service").read_text()
-    for line in ("Type=notify", "Restart=on-failure", "ProtectSystem=strict",
+    for line in ("Type=notify", "Restart=on-failure", "RestartPreventExitStatus=2",
+                 "ProtectSystem=strict",
                  "SupplementaryGroups=dialout gpio", "User=polyprune", "KillSignal=SIGTERM",
                  "StateDirectory=polyprune"):
         assert re.search(rf"^{re.escape(line)}$", text, re.M), line

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -52,18 +53,27 @@ def test_hw_gantry_against_the_emulator_process(
                    "--x", "250", "--y", "120", "--z", "-80"])
     out = capsys.readouterr().out.splitlines()
     assert status == 0
-    assert out == [
-        "firmware: 6.6.23.R.genesisK12-47732ea0",
-        "homed: X0.00 Y0.00 Z0.00",
-        "moved to: X250.00 Y120.00 Z-80.00",
-        "position: X250.00 Y120.00 Z-80.00",
+    assert out[1:] == [
+        "  connect: firmware=6.6.23.R.genesisK12-47732ea0 parameters=9",
+        "  home z: position=X0.00 Y0.00 Z0.00",
+        "  home y: position=X0.00 Y0.00 Z0.00",
+        "  home x: position=X0.00 Y0.00 Z0.00",
+        "  travel: to=X250.00 Y120.00 Z-80.00",
+        "  position: position=X250.00 Y120.00 Z-80.00",
+        out[-1],
     ]
+    assert out[0].startswith(f"  connect serial://{port}: uploading 9 parameters")
+    assert out[-1].startswith("hw gantry: done in ") and out[-1].endswith(
+        "firmware 6.6.23.R.genesisK12-47732ea0, at X250.00 Y120.00 Z-80.00")
 
 
 def test_hw_gantry_with_an_in_process_emulator(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["hw", "gantry", "--port", "emulator", "--time-scale", "100",
-                 "--param", "MOVEMENT_MAX_SPD_X=800", "--param", "72=800"]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == "position: X100.00 Y100.00 Z-50.00"
+                 "--param", "MOVEMENT_MAX_SPD_X=800", "--param", "72=800", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["outcome"] == "done" and record["position_mm"] == [100.0, 100.0, -50.0]
+    assert [step["name"] for step in record["steps"]] == [
+        "emulator", "connect", "home z", "home y", "home x", "travel", "position"]
 
 
 @pytest.mark.parametrize(

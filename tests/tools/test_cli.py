@@ -34,7 +34,7 @@ settle_s = 0.0
 flow_ml_per_s = 2000.0
 valve_max_open_s = 1.0
 """
-EMULATOR = ["--port", "emulator", "--time-scale", "100"]
+EMULATOR = ["--port", "emulator", "--time-scale", "100", "--json"]
 
 
 @pytest.fixture
@@ -50,7 +50,7 @@ def _record(capsys: pytest.CaptureFixture[str]) -> dict:
 
 def test_hw_group_holds_gantry_and_the_tool_parts() -> None:
     parser = build_parser()
-    for part in ("gantry", "rotary", "shears", "nozzle", "depth"):
+    for part in ("gantry", "rotary", "shears", "nozzle", "depth", "tool"):
         args = parser.parse_args(["hw", part, "--port", "emulator"])
         assert args.hw_command == part
 
@@ -165,3 +165,53 @@ def test_sigterm_mid_run_turns_the_motor_off_before_exit(fast_toml: Path) -> Non
     off = next(n for n, line in enumerate(after) if ">> F41 P48 V0 M0" in line)
     closed = next(n for n, line in enumerate(after) if "ready -> closed" in line)
     assert off < closed  # the motor was switched off over the link before it closed
+
+
+def test_hw_prints_a_line_per_step_and_a_short_record(
+    fast_toml: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["hw", "rotary", "--port", "emulator", "--time-scale", "100", "--config",
+                 str(fast_toml), "--run-s", "0.05"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("  connect ")
+    assert lines[1].startswith("  connect: firmware 6.6.23")
+    steps = [line.split(":")[0].strip() for line in lines[2:-1]]
+    assert steps == ["mount", "motor on", "motor off", "return tool", "make safe"]
+    assert "(mount rotary_x)" in lines[2]
+    assert lines[-1].startswith("hw rotary (rotary): done in ") and "5 steps" in lines[-1]
+
+
+def test_hw_tool_names_and_returns_a_tool_left_on_the_mount(
+    fast_toml: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["hw", "tool", *EMULATOR, "--config", str(fast_toml)]) == 0
+    record = _record(capsys)
+    assert record["mounted"] == "None" and record["steps"][0]["detail"]["tool_present"] is False
+    assert main(["hw", "tool", *EMULATOR, "--config", str(fast_toml), "--mounted",
+                 "rotary_x"]) == 1  # the pin sees no tool: it cannot be rotary_x
+    assert "no tool is on the UTM, so it is not rotary_x" in capsys.readouterr().err
+    assert main(["hw", "tool", *EMULATOR, "--config", str(fast_toml), "--return"]) == 2
+    assert "--return needs --mounted NAME" in capsys.readouterr().err
+    assert main(["hw", "tool", *EMULATOR, "--mounted", "rotary_q"]) == 2
+    assert "--mounted rotary_q: not a tool of the rack" in capsys.readouterr().err
+
+
+def test_hw_rotary_against_farmbot_emulate_with_its_rack(
+    tmp_path: Path, fast_toml: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    link = tmp_path / "ttyRACK"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "edge.cli", "farmbot", "emulate", "--time-scale", "100",
+         "--link", str(link), "--rack", "--config", str(fast_toml)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout is not None
+        assert process.stdout.readline().strip() == str(link)
+        assert main(["hw", "rotary", "--port", f"serial://{link}", "--time-scale", "100",
+                     "--config", str(fast_toml), "--run-s", "0.05", "--json"]) == 0
+        record = _record(capsys)
+        assert record["outcome"] == "done"
+        assert record["steps"][0]["detail"]["actions"] == ["mount rotary_x"]
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=10)
