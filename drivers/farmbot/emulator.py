@@ -627,7 +627,7 @@ class FirmwareEmulator:
         due = [self._last_action_s + self.heartbeat_s]
         if self._values[P.PIN_REPORT_1] or self._values[P.PIN_REPORT_2]:
             due.append(self._last_pin_report_s + PIN_REPORT_S)
-        if any(self._values[base] for base in P.PIN_GUARD_BASES):
+        if self._guarded_pin_active():
             due.append(self._guard_check_s + PIN_GUARD_TICK_S)
         # the firmware compares with ">": wake just after the due time
         return max(min(due) - now, 0.0) / self.time_scale + 1e-4
@@ -642,9 +642,23 @@ class FirmwareEmulator:
             self._heartbeat()
             self._last_action_s = self.now_s()
 
+    def _guarded_pin_active(self) -> bool:
+        for base in P.PIN_GUARD_BASES:
+            pin = self._values[base]
+            if 0 < pin < 70 and self.pins.read(pin, ValueMode.DIGITAL) == self._values[base + 2]:
+                return True
+        return False
+
     def _check_pin_guard(self) -> None:
         """checkPinGuard: once a second (catching up after a command), count each guarded
         pin that is active; at its timeout drive it inactive and report it."""
+        if not self._guarded_pin_active():
+            # every tick would find its pin inactive and reset its count: skip them
+            elapsed = self.now_s() - self._guard_check_s
+            if elapsed >= PIN_GUARD_TICK_S:
+                self._guard_check_s += math.floor(elapsed / PIN_GUARD_TICK_S) * PIN_GUARD_TICK_S
+            self._guard_counts.clear()
+            return
         while self.now_s() - self._guard_check_s >= PIN_GUARD_TICK_S:
             self._guard_check_s += PIN_GUARD_TICK_S
             for base in P.PIN_GUARD_BASES:
@@ -1232,10 +1246,12 @@ class FirmwareEmulator:
         self._emit(Report.of(R_PARAM, q=self._q, P=pid, V=value))
         return ERROR_NONE
 
-    def _write_pin(self, pin: int, value: int, mode: int) -> None:
-        """PinControl::writeValue: pins 1-52, mode 0 or 1; anything else does nothing."""
+    def _write_pin(self, pin: int, value: int, mode: int, at_s: float | None = None) -> None:
+        """PinControl::writeValue: pins 1-52, mode 0 or 1; anything else does nothing.
+        `at_s`: the firmware time the write is due at (default now)."""
         if pin in WRITABLE_PINS and mode in (0, 1):
-            self.pins.write(pin, value, ValueMode(mode), "command", self.now_s())
+            when = self.now_s() if at_s is None else min(at_s, self.now_s())
+            self.pins.write(pin, value, ValueMode(mode), "command", when)
 
     async def _f41(self, command: FirmwareCommand) -> int:
         self._write_pin(int(command.get("P")), int(command.get("V")), int(command.get("M")))
@@ -1256,8 +1272,11 @@ class FirmwareEmulator:
     async def _f44(self, command: FirmwareCommand) -> int:
         pin, mode = int(command.get("P")), int(command.get("M"))
         self._write_pin(pin, int(command.get("V")), mode)
+        until = self.now_s() + command.get("T") / 1000.0
         await self._sleep(command.get("T") / 1000.0)  # delay(): the input is not read
-        self._write_pin(pin, int(command.get("W")), mode)
+        # stamped with the firmware time it is due at: the event loop may wake late, which
+        # a high time scale would turn into firmware seconds the real board never loses
+        self._write_pin(pin, int(command.get("W")), mode, at_s=until)
         return ERROR_NONE
 
     async def _f61(self, command: FirmwareCommand) -> int:

@@ -111,7 +111,7 @@ trace = logging.getLogger("drivers.farmbot.trace")
 MOTION_CODES = frozenset({"G00", "G28", "F11", "F12", "F13", "F14", "F15", "F16"})
 HOMING_CODES = frozenset({"F11", "F12", "F13", "F14", "F15", "F16"})
 WRITABLE_PINS = range(1, 53)  # the firmware's F41 / F44 write pins 1-52 only
-MAX_PULSE_MS = 50  # an F44 longer than this would leave the firmware deaf to E too long
+MAX_DEAF_S = 0.05  # no command may leave the firmware deaf to E longer (real time)
 ESTOP_PROBE = Command.make("F42", P=13, M=0)  # harmless when live, R87 when e-stopped
 INVALID_PARAMETER = "Error: invalid parameter id"
 BANNER_FIRST = "Serial connection started"
@@ -324,6 +324,11 @@ class FarmbotLink:
     def estop_latched(self) -> bool:
         """Whether an e-stop is in force (requested here or reported) until unlock()."""
         return self._estop_latched
+
+    @property
+    def max_pulse_ms(self) -> int:
+        """The longest `pulse_pin` (firmware ms): 50 ms of real time, so on a board 50."""
+        return int(MAX_DEAF_S * 1000 * self.config.time_scale)
 
     @property
     def estop_confirmed(self) -> bool:
@@ -584,14 +589,16 @@ class FarmbotLink:
         """F44: write `value`, wait `duration_ms` (firmware ms), write `then`. Never resent.
 
         The firmware reads no input while it waits, so an `E` sent meanwhile is lost: only
-        pulses up to MAX_PULSE_MS are allowed; time longer ones with two write_pin() calls.
+        pulses of up to `max_pulse_ms` (50 ms of real time) are allowed; time longer ones
+        with two write_pin() calls.
         """
         _check_writable(pin)
         _check_pin_value(value, mode)
         _check_pin_value(then, mode)
-        if not 0 <= duration_ms <= MAX_PULSE_MS:
+        if not 0 <= duration_ms <= self.max_pulse_ms:
             raise ValueError(f"pulse of {duration_ms} ms: the firmware is deaf to E while it "
-                             f"waits, so pulses are 0-{MAX_PULSE_MS} ms; write on, then off")
+                             f"waits, so pulses are 0-{self.max_pulse_ms} ms here (50 ms of "
+                             f"real time); write on, then off")
         command = Command.make("F44", P=pin, V=int(value), W=int(then), T=int(duration_ms),
                                M=int(mode))
         timeout_s = duration_ms / 1000 / self.config.time_scale + self.config.command_timeout_s

@@ -184,6 +184,23 @@ class FirmwareSwitch(Switch):
     async def _write(self, on: bool) -> None:
         await self.gantry.write_pin(self.pin, 1 if on == self.active_high else 0)
 
+    def can_pulse(self, on_s: float) -> bool:
+        """Whether the firmware may time `on_s` itself (one F44): only when it is deaf to E
+        meanwhile for no longer than the link allows (never on a board for a whole dose;
+        on an emulator whose clock runs fast, a dose is a few milliseconds of real time)."""
+        return round(on_s * 1000) <= self.gantry.link.max_pulse_ms
+
+    async def pulse(self, on_s: float) -> None:
+        """On for `on_s` firmware seconds, then off, timed by the firmware itself (F44): the
+        output goes off on time even if the host stalls. Only within can_pulse()."""
+        self._check_open()
+        on, off = (1, 0) if self.active_high else (0, 1)
+        self.is_on = True
+        try:
+            await self.gantry.link.pulse_pin(self.pin, on, off, round(on_s * 1000))
+        finally:
+            self.is_on = False
+
 
 
 # -- servos ----------------------------------------------------------------------------------

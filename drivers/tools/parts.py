@@ -26,6 +26,7 @@ from drivers.tools.errors import ToolConfigError, ToolError
 from drivers.tools.geometry import servo_angle_for_cut
 from drivers.tools.outputs import (
     AngleServo,
+    FirmwareSwitch,
     GpioSwitch,
     SpeedServo,
     Switch,
@@ -208,9 +209,18 @@ class Nozzle:
         (the firmware would not read an `E` during an `F44`); the firmware's pin guard (or,
         on GPIO, a timer thread) closes the valve if this host dies meanwhile. The wait
         counts from when the on-write was sent: the off-write reaches the valve about as
-        late as the on-write did.
+        late as the on-write did. Only where one `F44` leaves the firmware deaf for no
+        longer than the link allows in real time (an emulator whose clock runs many times
+        faster than real time, where host waits would be stretched as much) is the dose one
+        firmware-timed pulse.
         """
         open_s = self.open_time_s(dose_ml)
+        if isinstance(self.valve, FirmwareSwitch) and self.valve.can_pulse(open_s):
+            try:  # an emulator at a high time scale: host waits would be stretched by it
+                await self.valve.pulse(open_s)
+            finally:
+                await asyncio.shield(self.close())
+            return Dose(dose_ml, open_s)
         loop = asyncio.get_running_loop()
         sent = loop.time()
         await self.open()

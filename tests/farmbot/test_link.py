@@ -104,7 +104,7 @@ async def test_pins_servos_and_the_tool_verification_pin(bench: Bench) -> None:
     for bad in (gantry.set_servo(7, 90), gantry.set_servo(4, 181), gantry.write_pin(70, 1),
                 gantry.write_pin(8, 2), gantry.write_pin(9, 256, analog=True),
                 gantry.write_pin(63, 1), gantry.write_pin(0, 1),  # the firmware ignores them
-                link.pulse_pin(10, 1, 0, 51)):  # E would be lost for longer than 50 ms
+                link.pulse_pin(10, 1, 0, link.max_pulse_ms + 1)):  # deaf to E for > 50 ms
         with pytest.raises(ValueError):
             await bad
     assert bench.received_since(mark) == []
@@ -232,6 +232,11 @@ async def test_report_and_state_listeners(bench: Bench) -> None:
     await link.close()  # closing twice is harmless
     with pytest.raises(LinkLost):
         await link.get_position()
+
+
+def test_a_pulse_may_leave_the_firmware_deaf_for_50_ms_of_real_time() -> None:
+    assert FarmbotLink(LinkConfig("/dev/ttyACM0")).max_pulse_ms == 50  # a board
+    assert FarmbotLink(LinkConfig("/dev/ttyACM0", time_scale=100)).max_pulse_ms == 5000
 
 
 def test_port_urls() -> None:

@@ -258,16 +258,34 @@ async def test_irrigate_visits_in_a_short_order_and_doses_each_plant(rig: Rig) -
     assert record.doses[0].open_s == pytest.approx(0.05)
     assert record.total_ml == 600.0
     valve = [line for line in _pins(sent, "F41", "F44") if " P8 " in line]
-    # each dose an on and an off write timed by this host (never one long F44, during which
-    # the firmware would not read an E), then closed once more
-    assert valve == ["F41 P8 V1 M0", "F41 P8 V0 M0"] * 3 + ["F41 P8 V0 M0"]
-    assert rig.pin_values(VALVE)[-7:] == [(1, "command"), (0, "command")] * 3 + [(0, "command")]
+    # each dose timed by the firmware (F44: on, 50 ms, off), then closed once more: a
+    # 50 ms pulse at this time scale leaves the firmware deaf for 0.5 ms of real time
+    assert valve == ["F44 P8 V1 W0 T50 M0", "F41 P8 V0 M0"] * 3 + ["F41 P8 V0 M0"]
+    assert rig.pin_values(VALVE)[-7:] == [(1, "command"), (0, "command"), (0, "command")] * 2 \
+        + [(0, "command")]
     assert rig.twin is not None and rig.twin.events == ["mounted nozzle"]
-    doses = [n for n, line in enumerate(sent) if line.startswith("F41 P8 V1")]
+    doses = [n for n, line in enumerate(sent) if line.startswith("F44 P8 V1")]
     for n, plant in zip(doses, ("near", "middle", "far"), strict=True):
         x_mm, y_mm = tools.transform("left").to_gantry_mm(plants[plant])
         assert sent[n - 1] == f"G00 X{x_mm:g} Y{y_mm:g} Z-40"  # at the dosing height
     assert rig.emulator.pins.value(VALVE) == 0
+
+
+async def test_a_dose_longer_than_a_pulse_may_last_is_an_on_and_an_off_write(rig: Rig) -> None:
+    """6 s of valve is 60 ms of real time here, more than the firmware may be deaf to E:
+    the host times it between two writes, and the pin guard (8 s) stays out of it."""
+    config = fast_config(nozzle={"flow_ml_per_s": 200.0 / 6.0, "valve_max_open_s": 7.0,
+                                 "dose_z_mm": -40.0,
+                                 "slot": {"x_mm": 20, "y_mm": 100, "z_mm": -60.0,
+                                          "speed_pct": 100.0, "pull_out_dx_mm": 60.0}})
+    tools = await rig.toolkit(config, mounted=None, time_scale=TIME_SCALE)
+    assert rig.emulator.parameters[202] == 8
+    mark = rig.mark()
+    record = await tools.irrigate({"only": (40.0, 40.0)}, dose_ml=200.0)
+    assert record.outcome == "done" and record.doses[0].open_s == pytest.approx(6.0)
+    valve = [line for line in _pins(rig.sent_since(mark), "F41", "F44") if " P8 " in line]
+    assert valve == ["F41 P8 V1 M0", "F41 P8 V0 M0", "F41 P8 V0 M0"]
+    assert rig.pin_values(VALVE)[-3:] == [(1, "command"), (0, "command"), (0, "command")]
 
 
 @pytest.mark.parametrize("valve_kind", ["firmware", "gpio"])
