@@ -10,6 +10,9 @@ link in this process's event loop. States:
 
 - idle          nothing in flight
 - moving        a long G00, the carriage stepping
+- move end      a G00 in its last 0.2 s: the carriage has stopped, the firmware prints its
+                final reports and reads no input (the E is lost; the link sends it again
+                after the R02)
 - homing        F11 with encoders (a Genesis), at a random moment of the whole homing;
                 split into its moves (the firmware reads its input) and the firmware's
                 pauses between them (it does not: the E waits for the next move)
@@ -27,6 +30,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import random
@@ -42,7 +46,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from drivers.farmbot import params as P  # noqa: E402
-from drivers.farmbot.codec import Command  # noqa: E402
+from drivers.farmbot.codec import Command, Report  # noqa: E402
 from drivers.farmbot.emulator import FirmwareEmulator  # noqa: E402
 from drivers.farmbot.errors import FarmbotError  # noqa: E402
 from drivers.farmbot.gantry import Gantry, GantryLimits  # noqa: E402
@@ -128,6 +132,11 @@ class Bench:
 HOMING_START_MM = 300.0
 
 
+def _on_stopped(stopped: asyncio.Event, report: Report) -> None:
+    if report.format() == "R99 stopped":  # the carriage's last step: the move's end begins
+        stopped.set()
+
+
 async def homing_duration_s(bench: Bench) -> float:
     """How long a homing of X from HOMING_START_MM takes on this emulator, s."""
     await bench.gantry.move_to(HOMING_START_MM, 0, 0)
@@ -152,6 +161,15 @@ async def run_state(bench: Bench, state: str, trials: int, rng: random.Random
             activity = asyncio.create_task(bench.gantry.move_to(target, 0, 0))
             await bench.until(bench.moving)
             await asyncio.sleep(rng.uniform(0.0, 3.0))
+        elif state == "move end":
+            stopped = asyncio.Event()
+            remove = bench.link.add_report_listener(functools.partial(_on_stopped, stopped))
+            here = (await bench.gantry.position()).x_mm
+            activity = asyncio.create_task(bench.gantry.move_to(
+                here - 100.0 if here > 800 else here + 100.0, 0, 0))
+            await stopped.wait()
+            remove()
+            await asyncio.sleep(rng.uniform(0.0, 0.15))
         elif state == "homing":
             await bench.gantry.move_to(HOMING_START_MM, 0, 0)
             activity = asyncio.create_task(bench.link.find_home("x"))
@@ -188,7 +206,7 @@ async def run_state(bench: Bench, state: str, trials: int, rng: random.Random
     return {state: result}
 
 
-STATES = ("idle", "moving", "homing", "dosing", "reading", "dosing (F44)")
+STATES = ("idle", "moving", "move end", "homing", "dosing", "reading", "dosing (F44)")
 
 
 async def main_async(args: argparse.Namespace) -> dict[str, dict[str, float | int]]:

@@ -1056,9 +1056,12 @@ class FirmwareEmulator:
             self._say("error")
         return code, detected
 
-    async def _motion_reports(self, q: int, code: int) -> None:
-        """The reports after the motors stopped, as the firmware prints them."""
+    async def _motion_reports(self, q: int, code: int, homed: int | None = None) -> None:
+        """The reports after the motors stopped, as the firmware prints them; `homed`: the
+        axis of a homing move, whose R11-R13 follows `R99 stopped` when it found home."""
         self._say("stopped")
+        if homed is not None and code == ERROR_NONE:
+            self._emit(Report.of(11 + homed, q=q))
         for index in range(3):
             self._emit(Report.of(5, q=q, **{AXES[index].upper(): 5}))
         await self._sleep(REPORT_PAUSE_S)
@@ -1139,9 +1142,7 @@ class FirmwareEmulator:
         return code
 
     async def _homing_reports(self, index: int, q: int, code: int) -> None:
-        await self._motion_reports(q, code)
-        if code == ERROR_NONE:
-            self._emit(Report.of(11 + index, q=q))
+        await self._motion_reports(q, code, homed=index)
 
     # -- command handlers --------------------------------------------------------------------
 

@@ -841,9 +841,9 @@ class FarmbotLink:
         """Wait up to `stop_timeout_s` for a sign that the firmware stopped: `tx` ended, or
         it said it is e-stopped (R87)."""
         loop = asyncio.get_running_loop()
-        if tx.future.done():
-            tx.future = loop.create_future()  # follow its reports again
-        if self._tx is None:
+        followed = tx.future.done() and self._tx is None  # given up on: follow it again
+        if followed:
+            tx.future = loop.create_future()
             self._tx = tx
         deadline = loop.time() + self.config.stop_timeout_s
         try:
@@ -855,11 +855,12 @@ class FarmbotLink:
                 await asyncio.sleep(0.005)
             return False
         finally:
-            if self._tx is tx:
-                self._tx = None
-            if tx.future.done() and not tx.future.cancelled():
-                tx.future.exception()
-            tx.future.cancel()
+            if followed:
+                if self._tx is tx:
+                    self._tx = None
+                if tx.future.done() and not tx.future.cancelled():
+                    tx.future.exception()
+                tx.future.cancel()
 
     def _unresponsive(self, line: str) -> FirmwareUnresponsive:
         exc = FirmwareUnresponsive(f"the firmware does not answer (after {line!r})")

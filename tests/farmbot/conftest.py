@@ -4,6 +4,7 @@ an in-memory capture, and an emulator served on a real pty with a link connected
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import re
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
@@ -103,16 +104,31 @@ async def booted(emulator: FirmwareEmulator) -> None:
     await asyncio.wait_for(poll(), 5.0)
 
 
-@pytest.fixture
-async def wire() -> AsyncIterator[Wire]:
-    """A booted emulator at TIME_SCALE with a long heartbeat period (no interleaving)."""
-    emulator = FirmwareEmulator(time_scale=TIME_SCALE, heartbeat_s=1e6)
+@contextlib.asynccontextmanager
+async def running(emulator: FirmwareEmulator) -> AsyncIterator[Wire]:
+    """`emulator` started, booted and captured on a Wire; stopped afterwards."""
     captured = Wire(emulator)
     emulator.connect_output(captured.data.extend)
     await emulator.start()
     await booted(emulator)
-    yield captured
-    await emulator.stop()
+    try:
+        yield captured
+    finally:
+        await emulator.stop()
+
+
+@pytest.fixture
+async def wire() -> AsyncIterator[Wire]:
+    """A booted emulator at TIME_SCALE with a long heartbeat period (no interleaving)."""
+    async with running(FirmwareEmulator(time_scale=TIME_SCALE, heartbeat_s=1e6)) as captured:
+        yield captured
+
+
+@pytest.fixture
+async def beating() -> AsyncIterator[Wire]:
+    """A booted emulator at TIME_SCALE with the real 5 s idle report."""
+    async with running(FirmwareEmulator(time_scale=TIME_SCALE)) as captured:
+        yield captured
 
 
 async def configured(wire: Wire, values: dict[int, int] | None = None) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
 
 import pytest
 
@@ -12,7 +11,7 @@ from drivers.farmbot.codec import CodecError, parse_report
 from drivers.farmbot.emulator import FirmwareEmulator, Geometry
 from drivers.farmbot.pins import PinMode, PinWrite, ServoMove, ValueMode
 
-from .conftest import TIME_SCALE, TranscriptLine, Wire, booted, configured
+from .conftest import TIME_SCALE, TranscriptLine, Wire, booted, configured, running
 
 
 def _firmware_between(transcript: list[TranscriptLine], start_s: float, end_s: float) -> list[str]:
@@ -201,8 +200,9 @@ async def test_homing_through_the_encoder_finds_the_physical_home(wire: Wire) ->
     # home was 30 mm off: the first round is displaced too far, then three good rounds
     assert displaced[0] == "R99 homing displaced X 157 / 31 Y 0 / 0 Z 0 / 0"
     assert displaced[1:] == ["R99 homing displaced X 7 / 1 Y 0 / 0 Z 0 / 0"] * 3
-    assert lines.count("R11 Q3") == 4  # each homing move that found home
-    assert lines[-3:] == ["R11 Q3", displaced[-1], "R02 Q3"]
+    assert lines.count("R11 Q3") == 4  # each homing move that found home, after it stopped
+    assert lines[lines.index("R11 Q3") - 1] == "R99 stopped"
+    assert lines[-2:] == [displaced[-1], "R02 Q3"]
     assert wire.emulator.physical_position_mm[0] == pytest.approx(0.0)
     assert wire.emulator.position_mm[0] == 0.0
 
@@ -250,12 +250,8 @@ async def test_g28_goes_to_zero_by_coordinates(wire: Wire) -> None:
     assert wire.emulator.position_mm == (0.0, 0.0, 0.0)
 
 
-async def test_f84_zeroes_at_the_next_idle_report() -> None:
-    emulator = FirmwareEmulator(time_scale=TIME_SCALE)
-    wire = Wire(emulator)
-    emulator.connect_output(wire.data.extend)
-    await emulator.start()
-    await booted(emulator)
+async def test_f84_zeroes_at_the_next_idle_report(beating: Wire) -> None:
+    wire, emulator = beating, beating.emulator
     await configured(wire)
     await wire.command("G00 X5 Y6 Z-7 Q2")
     assert await wire.command("F84 X1 Y0 Z1 Q3") == [
@@ -266,7 +262,6 @@ async def test_f84_zeroes_at_the_next_idle_report() -> None:
     assert lines[:2] == ["R00 Q0", "R82 X0.00 Y6.00 Z0.00 Q0"]
     assert emulator.position_mm == (0.0, 6.0, 0.0)
     assert emulator.physical_position_mm == pytest.approx((5.0, 6.0, -7.0))
-    await emulator.stop()
 
 
 async def test_f84_without_axes_prints_a_bare_tag(wire: Wire) -> None:
@@ -289,7 +284,8 @@ async def test_axis_length_calibration(wire: Wire) -> None:
     await configured(wire, {P.ENCODER_ENABLED_X: 1, P.HOME_SPEED_X: 400})
     lines = await wire.command("F14 Q2")
     assert "R23 P141 V200 Q2" in lines  # 40 mm at 5 steps/mm
-    assert lines[-2:] == ["R11 Q2", "R02 Q2"]
+    assert lines.count("R11 Q2") == 2  # found home before and after measuring
+    assert lines[-1] == "R02 Q2"
     assert wire.emulator.parameters[141] == 200
     assert wire.emulator.physical_position_mm[0] == pytest.approx(0.0)
 
@@ -509,18 +505,6 @@ async def test_input_during_boot_is_lost() -> None:
 # -- the edge states of the real firmware 6.6.23 (its source: main loop, GCodeProcessor) -----
 
 
-@pytest.fixture
-async def beating() -> AsyncIterator[Wire]:
-    """A booted emulator at TIME_SCALE with the real 5 s idle report."""
-    emulator = FirmwareEmulator(time_scale=TIME_SCALE)
-    captured = Wire(emulator)
-    emulator.connect_output(captured.data.extend)
-    await emulator.start()
-    await booted(emulator)
-    yield captured
-    await emulator.stop()
-
-
 async def test_an_e_during_a_valve_pulse_is_lost(wire: Wire) -> None:
     writes: list[PinWrite] = []
     wire.emulator.pins.on_write(8, writes.append)
@@ -623,17 +607,13 @@ async def test_an_e_during_homing_waits_for_its_next_move(wire: Wire) -> None:
 
 async def test_reset_on_open_reboots_the_board_each_time_the_host_opens_it() -> None:
     emulator = FirmwareEmulator(time_scale=TIME_SCALE, reset_on_open=True, heartbeat_s=1e6)
-    wire = Wire(emulator)
-    emulator.connect_output(wire.data.extend)
-    await emulator.start()
-    await booted(emulator)
-    await configured(wire)
-    await wire.command("G00 X20 Y0 Z0 Q2")
-    mark = wire.mark()
-    emulator.host_opened()
-    lines = await wire.until(lambda x: "R99 ARDUINO STARTUP COMPLETE" in x, since=mark)
-    assert lines[0] == "R99 Serial connection started"
-    assert not emulator.config_ok and emulator.position_mm == (0.0, 0.0, 0.0)
-    assert emulator.physical_position_mm[0] == pytest.approx(20.0)
-    assert emulator.boots == 2
-    await emulator.stop()
+    async with running(emulator) as wire:
+        await configured(wire)
+        await wire.command("G00 X20 Y0 Z0 Q2")
+        mark = wire.mark()
+        emulator.host_opened()
+        lines = await wire.until(lambda x: "R99 ARDUINO STARTUP COMPLETE" in x, since=mark)
+        assert lines[0] == "R99 Serial connection started"
+        assert not emulator.config_ok and emulator.position_mm == (0.0, 0.0, 0.0)
+        assert emulator.physical_position_mm[0] == pytest.approx(20.0)
+        assert emulator.boots == 2
