@@ -28,7 +28,7 @@ from pathlib import Path
 from drivers.farmbot import params as P
 from drivers.farmbot.emulator import DEFAULT_VERSION, EmulatorOptions, FirmwareEmulator, Geometry
 from drivers.farmbot.errors import FarmbotError, LimitError
-from drivers.farmbot.gantry import Gantry, GantryLimits
+from drivers.farmbot.gantry import DEFAULT_LIMITS, Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig, port_path
 from drivers.farmbot.pty_server import PtyServer
 from edge.errors import UserError
@@ -121,23 +121,46 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gantry.add_argument("--y", type=float, default=100.0, help="target y, mm (default 100)")
     gantry.add_argument("--z", type=float, default=-50.0,
                         help="target z, mm, 0 at the top, negative below (default -50)")
-    gantry.add_argument("--speed-pct", type=_positive, default=100.0)
-    gantry.add_argument("--x-max-mm", type=float, default=2900.0)
-    gantry.add_argument("--y-max-mm", type=float, default=1400.0)
-    gantry.add_argument("--z-safe-mm", type=float, default=0.0)
-    gantry.add_argument("--z-soil-mm", type=float, default=-500.0)
-    gantry.add_argument("--preset", choices=sorted(P.PRESETS), default=P.DEFAULT_PRESET,
-                        help=f"firmware parameters to upload (default {P.DEFAULT_PRESET}: "
-                             "encoders; express: stall detection; defaults: none)")
+    gantry.add_argument("--speed-pct", type=_positive, default=100.0,
+                        help="of each axis's maximum speed (default 100)")
+    add_machine_arguments(gantry)
     gantry.add_argument("--param", type=_param, action="append", default=[], metavar="ID=VALUE",
                         help="a firmware parameter to upload on top of the preset (repeatable)")
-    gantry.add_argument("--time-scale", type=_positive, default=1.0, metavar="N",
-                        help="the firmware clock's speed-up (an emulator's --time-scale)")
-    gantry.add_argument("--timeout-s", type=_positive, default=30.0,
-                        help="how long to wait for the firmware to be ready (default 30)")
-    gantry.add_argument("--json", action="store_true",
-                        help="print the record as JSON (the steps go to stderr)")
     gantry.set_defaults(func=run_hw_gantry)
+
+
+def add_machine_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every bring-up command shares: the gantry's soft limits (defaults:
+    gantry.DEFAULT_LIMITS, as the service's configuration), the firmware preset, the time
+    scale, the ready timeout and --json."""
+    limits = DEFAULT_LIMITS
+    parser.add_argument("--x-max-mm", type=float, default=limits.x_max_mm,
+                        help=f"x travel, mm (default {limits.x_max_mm:g})")
+    parser.add_argument("--y-max-mm", type=float, default=limits.y_max_mm,
+                        help=f"y travel, mm (default {limits.y_max_mm:g})")
+    parser.add_argument("--z-safe-mm", type=float, default=limits.z_safe_mm,
+                        help=f"safe travel height, mm (default {limits.z_safe_mm:g})")
+    parser.add_argument("--z-soil-mm", type=float, default=limits.z_soil_mm,
+                        help=f"the soil: no z below it, mm (default {limits.z_soil_mm:g})")
+    parser.add_argument("--preset", choices=sorted(P.PRESETS), default=P.DEFAULT_PRESET,
+                        help=f"firmware parameters to upload (default {P.DEFAULT_PRESET}: "
+                             "encoders; express: stall detection; defaults: none)")
+    parser.add_argument("--time-scale", type=_positive, default=1.0, metavar="N",
+                        help="the firmware clock's speed-up (an emulator's --time-scale; "
+                             "default 1)")
+    parser.add_argument("--timeout-s", type=_positive, default=30.0,
+                        help="how long to wait for the firmware to be ready (default 30)")
+    parser.add_argument("--json", action="store_true",
+                        help="print the whole record as JSON (the steps go to stderr)")
+
+
+def limits_of(args: argparse.Namespace) -> GantryLimits:
+    """The soft limits the machine options give; UserError when they are inconsistent."""
+    try:
+        return GantryLimits(x_max_mm=args.x_max_mm, y_max_mm=args.y_max_mm,
+                            z_soil_mm=args.z_soil_mm, z_safe_mm=args.z_safe_mm)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
 
 
 def run_emulate(args: argparse.Namespace) -> int:
@@ -197,13 +220,10 @@ async def _emulate(options: EmulatorOptions, link_path: str | None,
 
 def run_hw_gantry(args: argparse.Namespace) -> int:
     """`hw gantry`: the bring-up sequence; 0 on success, 1 when the hardware fails."""
+    limits = limits_of(args)
     try:
-        limits = GantryLimits(
-            x_max_mm=args.x_max_mm, y_max_mm=args.y_max_mm,
-            z_soil_mm=args.z_soil_mm, z_safe_mm=args.z_safe_mm,
-        )
         limits.check(args.x, args.y, args.z)
-    except (ValueError, LimitError) as exc:
+    except LimitError as exc:
         raise UserError(str(exc)) from None
     parameters = {**P.PRESETS[args.preset], **dict(args.param)}
     check_port(args.port)

@@ -75,6 +75,12 @@ class GantryLimits:
             raise LimitError("target refused (soft limits): " + "; ".join(problems))
 
 
+# A FarmBot Genesis's travel, as the service's configuration and every bring-up command
+# take it by default: 3.2 m of x (the rack beside two 1.5 m bed halves), 1.5 m of y.
+DEFAULT_LIMITS = GantryLimits(x_max_mm=3200.0, y_max_mm=1500.0, z_soil_mm=-450.0,
+                              z_safe_mm=0.0)
+
+
 class Gantry:
     """Moves, homing and pins of one FarmBot, over a started FarmbotLink.
 

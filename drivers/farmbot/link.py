@@ -1,5 +1,9 @@
 """The asyncio serial link to the FarmBot firmware 6.6.x.
 
+This module is long on purpose: the connection's state machine, the one command in flight,
+its recovery and the e-stop that must hold in every state share every piece of one
+connection's state; split, each part would reach into the others.
+
 One `FarmbotLink` owns one serial port (`serial:///dev/serial/by-id/...`, a device path,
 or an emulator's pty). It opens the port exclusively and without asserting DTR (an
 Arduino resets on DTR and loses its position), and runs a connection state machine:

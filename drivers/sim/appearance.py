@@ -1,5 +1,8 @@
 """A persistent look for every plant: its leaves, generated once from a seed and the plant id.
 
+Longer than 400 lines: the leaf model (generation, growth, cuts and regrowth) is one piece
+of state per plant that every part of it changes.
+
 Each plant gets a deterministic list of leaves (angle, where it starts and how far it reaches
 as fractions of the disk radius, width, curvature, colour jitter, drawing order), so the same
 plant looks the same day after day while it grows: leaf geometry scales with the disk radius,

@@ -42,40 +42,18 @@ import numpy as np
 from drivers.sim.appearance import GardenAppearance
 from drivers.sim.camera import OnboardCamera, render_onboard
 from drivers.sim.render import OverheadFrame, render_overhead
-from edge.garden.cuts import CUT_EFFECTS, LEAF_REGROW_DAYS, ROTARY_REACH_CM, plants_in_reach
+from edge.garden.cuts import (
+    DEFAULT_CUT_MODELS,
+    LEAF_REGROW_DAYS,
+    CutModel,
+    plants_in_reach,
+)
 from edge.garden.metrics import GardenMetrics, metrics_from_labels
 from edge.garden.sim import GardenSimulator, Irrigation
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 
 Watering = Literal["tools", "protocol"]
-
-
-@dataclass(frozen=True)
-class CutModel:
-    """How one tool's cut takes leaves: the reach around the tip (cm), the chance that a
-    reached leaf is taken, and the days a plant that lost a leaf does not grow after
-    (edge.garden.cuts: the rotary tears, the shears cut cleanly)."""
-
-    reach_cm: float
-    take_probability: float
-    recovery_days: int = 0
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.reach_cm) and 0 < self.reach_cm <= 50):
-            raise ValueError(f"cut reach must be 0-50 cm, got {self.reach_cm}")
-        if not 0 <= self.take_probability <= 1:
-            raise ValueError(f"take probability must be 0-1, got {self.take_probability}")
-        if not 0 <= self.recovery_days <= 60:
-            raise ValueError(f"recovery must be 0-60 days, got {self.recovery_days}")
-
-
-DEFAULT_CUT_MODELS: Mapping[str, CutModel] = {
-    "rotary": CutModel(reach_cm=ROTARY_REACH_CM, take_probability=0.8,
-                       recovery_days=CUT_EFFECTS["rotary"].recovery_days),
-    "shears": CutModel(reach_cm=2.0, take_probability=0.7,
-                       recovery_days=CUT_EFFECTS["shears"].recovery_days),
-}
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from drivers.farmbot import params as P
-from drivers.farmbot.cli import check_port
+from drivers.farmbot.cli import add_machine_arguments, check_port, limits_of
 from drivers.farmbot.emulator import EmulatorOptions
 from drivers.farmbot.errors import FarmbotError, LimitError
 from drivers.farmbot.gantry import Gantry, GantryLimits
@@ -132,23 +132,12 @@ def _common(sub: argparse.ArgumentParser) -> None:
     sub.add_argument("--config", type=Path, help="TOML file with a ToolsConfig ([tools] table)")
     sub.add_argument("--gpio", choices=["mock", "lgpio", "rpigpio", "pigpio", "native"],
                      help="gpiozero pin factory for GPIO parts (overrides the config)")
-    sub.add_argument("--half", default="left", help="bed half of the cm coordinates")
-    sub.add_argument("--x-max-mm", type=float, default=2900.0)
-    sub.add_argument("--y-max-mm", type=float, default=1400.0)
-    sub.add_argument("--z-safe-mm", type=float, default=0.0)
-    sub.add_argument("--z-soil-mm", type=float, default=-500.0)
-    sub.add_argument("--preset", choices=sorted(P.PRESETS), default=P.DEFAULT_PRESET,
-                     help=f"firmware parameters to upload (default {P.DEFAULT_PRESET}: "
-                          "encoders; express: stall detection; defaults: none)")
-    sub.add_argument("--time-scale", type=_positive, default=1.0, metavar="N",
-                     help="the firmware clock's speed-up (an emulator's --time-scale)")
-    sub.add_argument("--timeout-s", type=_positive, default=30.0,
-                     help="how long to wait for the firmware to be ready (default 30)")
+    sub.add_argument("--half", default="left",
+                     help="bed half of the cm coordinates (default left)")
+    add_machine_arguments(sub)
     sub.add_argument("--emulated-depth-cm", type=_positive, default=20.0,
                      help="with --port emulator: the canopy distance the sensor sees "
                           "(default 20)")
-    sub.add_argument("--json", action="store_true",
-                     help="print the whole record as JSON (the steps go to stderr)")
 
 
 def load_config(path: Path | None, gpio: str | None) -> ToolsConfig:
@@ -176,11 +165,7 @@ def load_config(path: Path | None, gpio: str | None) -> ToolsConfig:
 def run_hw_part(args: argparse.Namespace) -> int:
     """`hw rotary|shears|nozzle|depth`: 0 on success, 1 when the hardware fails."""
     config = load_config(args.config, args.gpio)
-    try:
-        limits = GantryLimits(x_max_mm=args.x_max_mm, y_max_mm=args.y_max_mm,
-                              z_soil_mm=args.z_soil_mm, z_safe_mm=args.z_safe_mm)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
+    limits = limits_of(args)
     if args.half not in config.halves:
         raise UserError(f"--half {args.half}: not a configured bed half "
                         f"({sorted(config.halves)})")

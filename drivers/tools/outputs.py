@@ -1,5 +1,8 @@
 """One small interface per kind of signal, each on a Pi GPIO pin or a FarmBot board pin.
 
+About 400 lines: four kinds of signal, each with its GPIO and its firmware side, which
+only make sense read together.
+
 - `Switch`: on / off (a relay: the rotary motor, the water valve);
 - `AngleServo`: a positional servo, degrees 0-180 (shears tilt and cut angle);
 - `SpeedServo`: a continuous-rotation servo, speed -1..1, 0 / stop (the shears' closer);

@@ -1,5 +1,8 @@
 """The hardware actions: `prune()` and `irrigate()`, with the safety around them.
 
+Longer than 400 lines: both sequences share one safety path (make safe, recover, the
+e-stop, the rack and the motion rules), which is the point of keeping them together.
+
 `ToolKit` owns the parts (rotary motor, shears, nozzle, depth sensor), the tool rack and
 the tool-safe motion, all on one started `Gantry`. Example::
 

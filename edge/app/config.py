@@ -1,5 +1,8 @@
 """The service's configuration: one TOML file, validated by pydantic (`extra="forbid"`).
 
+Longer than 400 lines because it is the schema of one file: each section is a small model,
+and splitting them apart would scatter the keys a grower edits together.
+
 Every number has a unit in its name and bounds; an error names the file and the key path
 (`mqtt.port: Input should be less than or equal to 65535`). Secrets never need to be in the
 file: the environment overrides them, and systemd credentials are read too:
@@ -26,10 +29,11 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from drivers.farmbot import params as P
-from drivers.sim.world import DEFAULT_CUT_MODELS, CutModel
+from drivers.farmbot.gantry import DEFAULT_LIMITS
 from drivers.tools.config import ToolsConfig
 from drivers.tools.parts import pin_guard_parameters
 from edge.errors import UserError
+from edge.garden.cuts import DEFAULT_CUT_MODELS, CutModel
 from edge.perception.servo import OverheadCalibration
 
 ENV_PREFIX = "POLYPRUNE_"
@@ -191,11 +195,11 @@ class HardwareConfig(_Model):
     gpio: Literal["lgpio", "mock"] = "mock"
     time_scale: float = Field(1.0, gt=0, le=10_000,
                               description="firmware clock speed-up (emulator only)")
-    x_max_mm: float = Field(3200.0, gt=0, le=10_000,
+    x_max_mm: float = Field(DEFAULT_LIMITS.x_max_mm, gt=0, le=10_000,
                             description="gantry travel: the rack left of the bed, two halves")
-    y_max_mm: float = Field(1500.0, gt=0, le=10_000)
-    z_soil_mm: float = Field(-450.0, ge=-2000, lt=0)
-    z_safe_mm: float = Field(0.0, ge=-2000, le=0)
+    y_max_mm: float = Field(DEFAULT_LIMITS.y_max_mm, gt=0, le=10_000)
+    z_soil_mm: float = Field(DEFAULT_LIMITS.z_soil_mm, ge=-2000, lt=0)
+    z_safe_mm: float = Field(DEFAULT_LIMITS.z_safe_mm, ge=-2000, le=0)
     home_at_start: bool = True
     homing_timeout_s: float = Field(300.0, gt=0, le=3600,
                                     description="the longest one axis may take to home, s")

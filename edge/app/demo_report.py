@@ -26,6 +26,7 @@ import numpy as np
 from drivers.sim.world import GardenWorld
 from edge.app.demo import DemoRun, HalfRun
 from edge.app.journal import Journal
+from edge.app.twin import world_of
 from edge.garden.calibration import TABLE_II_1L, TABLE_II_1L_TOTALS, TABLE_II_1R, TABLE_II_1R_TOTALS
 from edge.garden.report import plot_series
 from edge.garden.state import GardenState
@@ -56,7 +57,7 @@ class HalfReport:
 
 
 def _world(run: HalfRun) -> GardenWorld:
-    world = run.app.twin
+    world = world_of(run.app.machinery)
     if world is None:
         raise RuntimeError(f"demo half {run.name} has no twin world")
     return world

@@ -14,20 +14,22 @@ import contextlib
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator, Geometry
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig
 from drivers.farmbot.pty_server import PtyServer
-from drivers.sim.hookup import WorldHookup
-from drivers.sim.world import GardenWorld
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
 from drivers.tools.records import IrrigationRecord, PruneRecord
 from drivers.tools.toolkit import ToolKit, firmware_parameters
 from edge.app.config import AppConfig
+
+if TYPE_CHECKING:  # the twin is imported only when a configuration names it
+    from drivers.sim.hookup import WorldHookup
+    from drivers.sim.world import GardenWorld
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +149,8 @@ class Hardware:
         self.tools = ToolKit(self.gantry, self.tools_config, pin_factory=self.pin_factory,
                              time_scale=hw.time_scale if self.emulated else 1.0)
         if self.emulator is not None and self.world is not None:
+            from drivers.sim.hookup import WorldHookup
+
             self.hookup = WorldHookup(self.world, self.emulator, self.tools_config,
                                       half=self.config.garden.half, z_soil_mm=hw.z_soil_mm,
                                       rack=self.rack_twin, pin_factory=self.tools.pin_factory)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import os
 import signal
@@ -20,9 +21,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from drivers.camera import CameraError, TwinSource, open_camera
-from drivers.sim import OnboardCamera
-from drivers.sim.world import GardenWorld
+from drivers.camera import CameraSource, open_camera
 from edge.app.app import GardenApp
 from edge.app.clock import Clock, WallClock
 from edge.app.commissioning import UncommissionedMachinery, missing_measurements
@@ -64,35 +63,33 @@ def sd_notify(text: str, environ: Mapping[str, str] | None = None) -> bool:
 async def build_app(config: AppConfig, *, clock: Clock | None = None,
                     base_dir: Path | None = None, link_overrides: Mapping[str, Any] | None = None,
                     pin_factory: Any = None) -> GardenApp:
-    """Everything the configuration names, started; the app not yet started."""
+    """Everything the configuration names, started; the app not yet started.
+
+    This is where the hardware is chosen: a FarmBot (or the firmware emulator), or, on a
+    machine not commissioned, machinery that opens nothing; and, only when the camera is
+    the twin's, the simulated garden (`edge.app.twin`, the one import of drivers.sim).
+    """
     clock = clock or WallClock()
     config.service.data_dir.mkdir(parents=True, exist_ok=True)
     placement = resolve_placement(config, base_dir)
-    try:
-        params: ParameterSet = load_parameter_set(config.garden.parameters)
-    except UserError:
-        raise
+    params: ParameterSet = load_parameter_set(config.garden.parameters)
     journal = Journal(config.journal_path)
     hardware: Hardware | None = None
     missing = missing_measurements(config)
+    schedule = GardenSchedule(config.garden, config.schedule)
     try:
-        twin = None
+        world = None
         if config.camera.source == "twin":
-            # with the firmware emulator the tools water and cut the world through the wire
-            twin = GardenWorld(placement, params, seed=config.garden.cycle,
-                               px_per_cm=config.camera.twin_px_per_cm,
-                               watering="tools" if config.hardware.farmbot == "emulator"
-                               else "protocol",
-                               cut_models=config.twin.cut_models())
-            # the garden grew by the protocol until the day before the service took it over
-            started = GardenSchedule(config.garden, config.schedule).day_of(clock.now())
-            twin.grow_to(max(0, started - 1))
-        auth = None
-        if config.camera.username is not None:
-            auth = (config.camera.username, config.camera.password or "")
-        camera = open_camera(config.camera.source, timeout_s=config.camera.timeout_s,
-                             max_age_s=config.camera.max_age_s, auth=auth,
-                             twin_render=twin.render if twin else None, now=clock.now)
+            from edge.app import twin
+
+            world = twin.twin_world(config, placement, params, clock)
+            camera: CameraSource = twin.twin_overhead_camera(world, schedule, clock)
+        else:
+            auth = None
+            if config.camera.username is not None:
+                auth = (config.camera.username, config.camera.password or "")
+            camera = open_camera(config.camera.source, timeout_s=config.camera.timeout_s,
+                                 max_age_s=config.camera.max_age_s, auth=auth, now=clock.now)
         try:
             estimator = TrackingEstimator(
                 placement, params, segmentation=config.perception.segmentation,
@@ -106,7 +103,7 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
         except (EstimationError, ModelError, OSError) as exc:
             raise UserError(f"perception: {exc}") from None
         hardware = Hardware(config, link_overrides=link_overrides, pin_factory=pin_factory,
-                            world=twin)
+                            world=world)
         onboard, onboard_model = None, None
         perception = config.perception
         if perception.servo:
@@ -114,18 +111,11 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
             onboard_model = OnboardCameraModel.from_fov(
                 perception.onboard_fov_deg, resolution, perception.onboard_camera_height_cm)
             if perception.onboard_camera == "twin":
-                assert twin is not None
-                sim_camera = OnboardCamera(perception.onboard_fov_deg, resolution,
-                                           perception.onboard_camera_height_cm)
-                half = config.garden.half
+                from edge.app import twin
 
-                def onboard_view() -> tuple[Any, None]:
-                    head = hardware.head_cm(half) if hardware is not None else None
-                    if head is None:
-                        raise CameraError("twin on-board: the gantry position is unknown")
-                    return twin.onboard(sim_camera, *head), None
-
-                onboard = TwinSource(onboard_view, now=clock.now, encode=False)
+                assert world is not None
+                head = functools.partial(hardware.head_cm, config.garden.half)
+                onboard = twin.twin_onboard_camera(world, perception, head, clock)
             else:
                 onboard = open_camera(perception.onboard_camera, now=clock.now)
         machinery: Hardware | UncommissionedMachinery = hardware
@@ -137,8 +127,8 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
             await hardware.start()
         return GardenApp(config, clock=clock, machinery=machinery, camera=camera,
                          estimator=estimator, journal=journal, placement=placement,
-                         params=params, twin=twin, prune_model=prune_model,
-                         onboard=onboard, onboard_model=onboard_model, notify=sd_notify,
+                         params=params, prune_model=prune_model, onboard=onboard,
+                         onboard_model=onboard_model, notify=sd_notify,
                          missing_measurements=missing)
     except BaseException:
         if hardware is not None:

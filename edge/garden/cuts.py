@@ -11,7 +11,8 @@ cycle 1R neared wilting by day 60), where the shears cut cleanly and no plant of
 - a tearing tool stops every plant it cut from growing for `recovery_days` while it heals.
 
 The cut point is the planner's geometric one (`prune_point`). The rotary's numbers are the
-twin's: its blades reach 4 cm (`drivers.sim.world`), a neighbour they reach loses 0.08 of
+twin's: its blades reach 4 cm (`CutModel`, the twin's leaf-taking model, is defined here
+so that the configuration needs no import of the twin), a neighbour they reach loses 0.08 of
 its radius (`tools/measure_rotary_cut.py`), and the 10 healing days are the twin's leaf
 regrowth time (`LEAF_REGROW_DAYS`).
 """
@@ -63,6 +64,35 @@ CUT_EFFECTS: dict[str, CutEffect] = {
     "ideal": CutEffect("ideal"),
     "rotary": CutEffect("rotary", ROTARY_RECOVERY_DAYS, ROTARY_REACH_CM, ROTARY_NEIGHBOUR_RATE),
     "shears": CutEffect("shears"),
+}
+
+
+@dataclass(frozen=True)
+class CutModel:
+    """How one tool's cut takes leaves in the digital twin (drivers.sim.world): the reach
+    around the tip (cm), the chance that a reached leaf is taken, and the days a plant that
+    lost a leaf does not grow after (the rotary tears, the shears cut cleanly)."""
+
+    reach_cm: float
+    take_probability: float
+    recovery_days: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.reach_cm) and 0 < self.reach_cm <= 50):
+            raise ValueError(f"cut reach must be 0-50 cm, got {self.reach_cm}")
+        if not 0 <= self.take_probability <= 1:
+            raise ValueError(f"take probability must be 0-1, got {self.take_probability}")
+        if not 0 <= self.recovery_days <= 60:
+            raise ValueError(f"recovery must be 0-60 days, got {self.recovery_days}")
+
+
+# the twin's tools: the rotary's blades reach further and take more (it completes more
+# cuts and damages neighbours, seed paper VIII); the shears cut cleaner and miss more
+DEFAULT_CUT_MODELS: dict[str, CutModel] = {
+    "rotary": CutModel(reach_cm=ROTARY_REACH_CM, take_probability=0.8,
+                       recovery_days=CUT_EFFECTS["rotary"].recovery_days),
+    "shears": CutModel(reach_cm=2.0, take_probability=0.7,
+                       recovery_days=CUT_EFFECTS["shears"].recovery_days),
 }
 
 

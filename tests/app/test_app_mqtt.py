@@ -183,8 +183,7 @@ async def test_corrupt_and_stale_images_fail_the_estimation(make_app, probe: Pro
     uploads = tmp_path / "uploads"
     uploads.mkdir()
     (uploads / "cam_1900.jpg").write_bytes(b"\xff\xd8\xff\xe0 this is not a picture")
-    app.camera = DirectorySource(uploads, settle_s=0.0)
-    app.twin = None
+    app.sensing.camera = DirectorySource(uploads, settle_s=0.0)
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
     app.clock.jump_to(local(31, 19, 0))
     await until(lambda: app.journal.task_status(1, "estimate@31") == "failed")

@@ -11,6 +11,7 @@ from drivers.farmbot.codec import CodecError, parse_command
 from edge.app.demo import DemoOptions, DemoRun, run_demo
 from edge.app.demo_report import write_report
 from edge.app.journal import Journal
+from edge.app.twin import world_of
 from edge.garden.state import load_placement
 
 DAYS = range(25, 41)
@@ -46,12 +47,13 @@ def test_pruning_went_through_the_serial_link_and_the_tools(short_cycle: DemoRun
     motor_on = [line for line in emulator.received if line.startswith("F41 P48 V1")]
     cuts = [e for e in pruned.events if e["type"] == "pruned"]
     assert len(cuts) >= 4 and len(motor_on) >= len(cuts)
-    world = pruned.app.twin
+    world = world_of(pruned.app.machinery)
     assert world is not None and sum(bool(c.plants) for c in world.cuts) >= len(cuts) // 2
     assert world.cut_models["rotary"].reach_cm == pruned.app.config.twin.rotary_reach_cm
     assert any(p.taken for c in world.cuts for p in c.plants)
     unpruned = next(h for h in short_cycle.halves if h.name == "unpruned")
-    assert unpruned.app.twin is not None and unpruned.app.twin.cuts == []
+    unpruned_world = world_of(unpruned.app.machinery)
+    assert unpruned_world is not None and unpruned_world.cuts == []
 
 
 def test_the_pruned_half_ends_more_diverse(short_cycle: DemoRun) -> None:
@@ -72,7 +74,7 @@ def test_no_command_left_the_limits(short_cycle: DemoRun) -> None:
             assert hw.z_soil_mm <= z <= hw.z_safe_mm
     pruned = next(h for h in short_cycle.halves if h.name == "pruned")
     bed = load_placement("paper-20").bed
-    for cut in pruned.app.twin.cuts:  # type: ignore[union-attr]
+    for cut in world_of(pruned.app.machinery).cuts:  # type: ignore[union-attr]
         assert 0 <= cut.point_cm[0] <= bed.width_cm and 0 <= cut.point_cm[1] <= bed.height_cm
 
 

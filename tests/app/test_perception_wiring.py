@@ -6,13 +6,14 @@ from __future__ import annotations
 import json
 
 from edge.app.machine import AppState
+from edge.app.twin import world_of
 from tests.app.conftest import Probe, local
 from tests.app.test_app_mqtt import result
 
 
 async def test_onnx_segmentation_and_heatmap_prune_points(make_app, probe: Probe) -> None:
     app = await make_app(local(31, 12, 5), segmentation="onnx", prune_points="model")
-    assert app.prune_model is not None
+    assert app.pruning.prune_model is not None
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
     probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
     done = await probe.wait_for("cmd/prune/result", lambda m: m.json()["status"] in
@@ -43,7 +44,7 @@ async def test_baseline_prune_points_come_from_the_image(make_app, probe: Probe)
 async def test_visual_servoing_before_the_cut_on_the_twin(make_app, probe: Probe) -> None:
     app = await make_app(local(31, 12, 5), servo=True,
                          camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
-    assert app.onboard is not None
+    assert app.pruning.onboard is not None
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
     probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
     await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=60)
@@ -55,8 +56,9 @@ async def test_visual_servoing_before_the_cut_on_the_twin(make_app, probe: Probe
     check = json.loads(record["record"])["cut_check"]
     assert check["checked"] and isinstance(check["ncc"], float)
     # and the twin world was cut where the tools went, through the wire
-    assert app.twin is not None and app.twin.cuts
-    assert app.twin.cuts[-1].tool == "rotary" and app.twin.cuts[-1].taken_from("kale_1") >= 1
+    world = world_of(app.machinery)
+    assert world is not None and world.cuts
+    assert world.cuts[-1].tool == "rotary" and world.cuts[-1].taken_from("kale_1") >= 1
     # the verdict (NCC of the leaf's region below 0.65) is the system's own; check_cut's
     # discrimination is tested in tests/perception/test_servo.py
     assert isinstance(check["leaf_gone"], bool) and -1.0 <= check["ncc"] <= 1.0
@@ -73,7 +75,7 @@ async def _app_that_cannot_servo(make_app, probe: Probe, folder, **perception):
         app.config = app.config.model_copy(update={
             "perception": app.config.perception.model_copy(update=perception)})
     folder.mkdir(parents=True, exist_ok=True)
-    app.onboard = open_camera(f"dir:{folder}", now=app.clock.now)
+    app.pruning.onboard = open_camera(f"dir:{folder}", now=app.clock.now)
     await probe.wait_for("/availability", lambda m: m.payload == b"online")
     return app
 
@@ -86,7 +88,7 @@ async def test_failed_servoing_skips_the_cut_by_default(make_app, probe: Probe,
     assert done.json()["detail"]["not_cut"] == ["kale_1"]
     rows = app.journal.actions(day=31)
     assert [r.status for r in rows] == ["skipped"] and "not cut: skip" in rows[0].error
-    assert app.journal.rows("prunes") == [] and app.twin.cuts == []
+    assert app.journal.rows("prunes") == [] and world_of(app.machinery).cuts == []
     failed = await probe.wait_for("/event", lambda m: m.json()["type"] == "servo failed")
     assert failed.json()["then"] == "skip" and failed.json()["reason"]
 
@@ -161,9 +163,9 @@ async def test_a_calibrated_cameras_images_are_warped_into_the_bed_frame(make_ap
     await probe.wait_for("cmd/capture/result", result("capture", "done"), timeout_s=30)
     state = await app.estimate(31)
     assert state is not None
-    assert app._sensing is not None
-    assert app._sensing.image_bgr.shape[:2] == (435, 435)  # 150 cm at 2.9 px/cm
-    assert app._sensing.px_per_cm == (2.9, 2.9)
+    assert app.sensing.sensing is not None
+    assert app.sensing.sensing.image_bgr.shape[:2] == (435, 435)  # 150 cm at 2.9 px/cm
+    assert app.sensing.sensing.px_per_cm == (2.9, 2.9)
     archived = app.journal.rows("images")[0]
     assert cv2.imread(archived["path"]).shape[:2] == (560, 560)  # the camera's own image kept
 

@@ -79,7 +79,7 @@ def test_hw_gantry_with_an_in_process_emulator(capsys: pytest.CaptureFixture[str
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--port", "emulator", "--x", "5000"], "x=5000.00 mm outside 0.00..2900.00 mm"),
+        (["--port", "emulator", "--x", "5000"], "x=5000.00 mm outside 0.00..3200.00 mm"),
         (["--port", "emulator", "--z", "10"], "z=10.00 mm outside"),
         (["--port", "emulator", "--z-soil-mm", "5"], "z_soil_mm must be below"),
         (["--port", "/dev/no-such-port"], "/dev/no-such-port does not exist"),

@@ -1,0 +1,162 @@
+"""MQTT commands to the garden: parse and validate, refuse with the reason, or dispatch to
+the service, and reply on `cmd/<name>/result` (accepted, then done or failed)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Awaitable, Callable
+from typing import Any, Protocol
+
+from edge.app.commands import (
+    CommandError,
+    CorrectCommand,
+    IrrigateCommand,
+    PruneCommand,
+    ToolCommand,
+    parse_command,
+    reply,
+)
+from edge.app.machine import Machine
+from edge.app.operator import OperatorDesk
+
+log = logging.getLogger(__name__)
+Action = Callable[[int], Awaitable[Any]]
+
+
+class CommandTarget(Protocol):
+    """What the commands act on (GardenApp)."""
+
+    machine: Machine
+    operator: OperatorDesk
+
+    @property
+    def busy(self) -> bool: ...
+
+    @property
+    def action_name(self) -> str | None: ...
+
+    def plant_ids(self) -> set[str]: ...
+
+    def estop(self, reason: str) -> None: ...
+
+    def pause(self) -> None: ...
+
+    def resume(self) -> None: ...
+
+    async def unlock(self) -> dict[str, Any]: ...
+
+    def commanded(self, action: Action) -> Awaitable[Any]: ...
+
+    async def capture_action(self, day: int) -> dict[str, Any]: ...
+
+    async def irrigate(self, day: int, plants: list[str] | None = None,
+                       dose_ml: float | None = None, *, manual: bool = False
+                       ) -> dict[str, Any]: ...
+
+    async def prune_session(self, day: int, *, plant: str | None = None,
+                            rate: float | None = None, tool: str | None = None,
+                            manual: bool = False) -> dict[str, Any]: ...
+
+    async def name_tool(self, mounted: str | None) -> dict[str, Any]: ...
+
+
+class CommandHandler:
+    """Handles each command `name` with its raw `payload` (in the loop); `send(name, doc)`
+    publishes a reply."""
+
+    def __init__(self, target: CommandTarget, send: Callable[[str, dict[str, Any]], None]
+                 ) -> None:
+        self.target = target
+        self.send = send
+        self._spawned: set[asyncio.Task[Any]] = set()
+
+    def handle(self, name: str, payload: bytes) -> None:
+        """One command: validate, refuse with a reason, or act."""
+        target = self.target
+        if name == "estop":  # first, before parsing anything: the E goes out now
+            target.estop("estop command")
+        try:
+            command = parse_command(name, payload)
+        except CommandError as exc:
+            log.warning("malformed command %s: %s (payload %r)", name, exc, payload[:200])
+            if name == "estop":  # stopped all the same: say so, and what was wrong
+                self.send(name, reply(name, "done", reason=f"e-stopped; payload ignored: "
+                                                           f"{exc}"))
+                return
+            self.send(name, reply(name, "error", reason=str(exc)))
+            return
+        cid = command.id
+        if name == "estop":
+            self.send(name, reply(name, "done", cid))
+            return
+        if name == "correct":
+            assert isinstance(command, CorrectCommand)
+            self.send(name, target.operator.correct(command))
+            return
+        refusal = target.machine.refusal(name)
+        if refusal is None and name in ("prune", "irrigate", "capture") and target.busy:
+            refusal = f"cannot trigger {name}: {target.action_name or 'an action'} is " \
+                      "still running; wait until idle"
+        if refusal is not None:
+            log.info("command %s refused: %s", name, refusal)
+            self.send(name, reply(name, "refused", cid, refusal))
+            return
+        if name == "pause":
+            target.pause()
+            self.send(name, reply(name, "done", cid))
+        elif name == "resume":
+            target.resume()
+            self.send(name, reply(name, "done", cid))
+        elif name == "unlock":
+            self.send(name, reply(name, "accepted", cid))
+            self.spawn(name, cid, target.unlock())
+        elif name == "capture":
+            self.send(name, reply(name, "accepted", cid))
+            self.spawn(name, cid, target.commanded(target.capture_action))
+        elif name == "tool":
+            assert isinstance(command, ToolCommand)
+            self.send(name, reply(name, "accepted", cid))
+            self.spawn(name, cid, target.name_tool(command.mounted))
+        elif name == "irrigate":
+            assert isinstance(command, IrrigateCommand)
+            unknown = [p for p in command.plants or [] if p not in target.plant_ids()]
+            if unknown:
+                self.send(name, reply(name, "error", cid, f"unknown plants: {unknown}"))
+                return
+            self.send(name, reply(name, "accepted", cid))
+            self.spawn(name, cid, target.commanded(
+                lambda day: target.irrigate(day, command.plants, command.dose_ml,
+                                            manual=True)))
+        elif name == "prune":
+            assert isinstance(command, PruneCommand)
+            if command.plant is not None and command.plant not in target.plant_ids():
+                self.send(name, reply(name, "error", cid,
+                                      f"unknown plant {command.plant!r}"))
+                return
+            self.send(name, reply(name, "accepted", cid))
+            self.spawn(name, cid, target.commanded(
+                lambda day: target.prune_session(day, plant=command.plant, rate=command.rate,
+                                                 tool=command.tool, manual=True)))
+
+    def spawn(self, name: str, cid: str | None, awaitable: Awaitable[Any]) -> None:
+        """Run an accepted command's work; reply done (with its detail) or failed."""
+        async def run() -> None:
+            try:
+                detail = await awaitable
+            except asyncio.CancelledError:
+                self.send(name, reply(name, "failed", cid, "cancelled"))
+                raise
+            except Exception as exc:
+                log.exception("command %s failed", name)
+                self.send(name, reply(name, "failed", cid, f"{type(exc).__name__}: {exc}"))
+                return
+            if isinstance(detail, dict) and detail.get("ok") is False:
+                self.send(name, reply(name, "failed", cid, detail.get("reason"), detail))
+            else:
+                self.send(name, reply(name, "done", cid,
+                                      detail=detail if isinstance(detail, dict) else None))
+
+        task = asyncio.create_task(run(), name=f"cmd-{name}")
+        self._spawned.add(task)
+        task.add_done_callback(self._spawned.discard)

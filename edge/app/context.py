@@ -1,0 +1,59 @@
+"""What every job of the garden service is given: the garden's configuration, clock and
+cycle, the journal's thread, the reporter, the worker, the machine and its state, and the
+rules of the one action running (its pause checkpoint and its tool steps).
+
+`GardenApp` is the one implementation; a job's tests may give a smaller one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Awaitable
+from typing import Protocol, TypeVar
+
+from edge.app.clock import Clock
+from edge.app.config import AppConfig
+from edge.app.hardware import Machinery
+from edge.app.journal_thread import JournalThread
+from edge.app.machine import Machine
+from edge.app.reporting import Reporter
+from edge.app.schedule import GardenSchedule
+from edge.app.worker import Worker
+from edge.garden.state import Placement
+from edge.garden.types import ParameterSet
+
+T = TypeVar("T")
+
+
+class GardenContext(Protocol):
+    """The parts a job works with (see the module docstring)."""
+
+    config: AppConfig
+    clock: Clock
+    cycle: int
+    schedule: GardenSchedule
+    placement: Placement
+    params: ParameterSet
+    machine: Machine
+    machinery: Machinery
+    worker: Worker
+    journal_thread: JournalThread
+    report: Reporter
+
+    async def checkpoint(self) -> None:
+        """Wait while paused (an e-stop cancels the action, waiting or not)."""
+        ...
+
+    async def tool_step(self, coro: Awaitable[T]) -> T:
+        """Run one tool sequence of the action; Paused when a pause aborted it."""
+        ...
+
+    def why_cancelled(self) -> str:
+        """Why the action was cancelled (e-stopped, service stopping, fault)."""
+        ...
+
+
+class Paused(Exception):
+    """The current tool step was aborted by a pause."""
+
+
+__all__ = ["GardenContext", "Paused"]

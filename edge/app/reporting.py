@@ -1,0 +1,71 @@
+"""What the service tells: its status beside the machine state, one event per thing that
+happened (MQTT and in-process listeners), and errors (journaled, published)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from edge.app.clock import Clock
+from edge.app.journal_thread import JournalThread
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Status:
+    """What `.../state` reports besides the machine state."""
+
+    action: str | None = None
+    plant: str | None = None
+    last_error: str | None = None
+    last_metrics: dict[str, Any] | None = None
+
+
+class Reporter:
+    """Events, errors and the status of one garden's cycle.
+
+    `publish_event(doc)` sends an event out (MQTT; set once connected), `publish_state()`
+    sends the state document again after the status changed.
+    """
+
+    def __init__(self, clock: Clock, cycle: int, journal: JournalThread,
+                 publish_state: Callable[[], None]) -> None:
+        self.clock = clock
+        self.cycle = cycle
+        self.journal = journal
+        self.publish_state = publish_state
+        self.publish_event: Callable[[dict[str, Any]], None] | None = None
+        self.status = Status()
+        self._listeners: list[Callable[[dict[str, Any]], None]] = []
+
+    def event(self, event_type: str, **fields: Any) -> None:
+        """One event: logged, published, given to every listener."""
+        doc = {"type": event_type, "cycle": self.cycle, "at": self.clock.now().isoformat(),
+               **fields}
+        log.info("event %s", doc)
+        if self.publish_event is not None:
+            self.publish_event(doc)
+        for listener in tuple(self._listeners):
+            try:
+                listener(doc)
+            except Exception:
+                log.exception("event listener failed")
+
+    def add_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
+        """Call `listener(event document)` for every event (as published on MQTT)."""
+        self._listeners.append(listener)
+
+    def error(self, source: str, message: str, day: int | None = None) -> None:
+        """An error of `source` on `day`: the status' last error, journaled, an event."""
+        self.status.last_error = f"{source}: {message}"
+        self.journal.soon(self.journal.journal.record_error, source, message, self.cycle, day)
+        self.event("error", source=source, message=message, day=day)
+        self.publish_state()
+
+    def set_action(self, action: str | None, plant: str | None = None) -> None:
+        """What the service is doing now (and on which plant)."""
+        self.status.action, self.status.plant = action, plant
+        self.publish_state()
