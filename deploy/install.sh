@@ -3,7 +3,7 @@
 #
 #   sudo deploy/install.sh            from a checkout of the repository
 #
-# Creates the `polyprune` user (groups dialout, gpio), a virtual environment in
+# Creates the `polyprune` user (groups dialout, gpio, spi), a virtual environment in
 # /opt/polyprune/venv with polyprune and lgpio, /etc/polyprune/config.toml (from the
 # example, if absent), the MQTT accounts and ACL for mosquitto, and enables the service.
 # Run it again to upgrade: existing configuration and passwords are kept.
@@ -21,11 +21,12 @@ fi
 apt-get install -y python3-venv mosquitto mosquitto-clients
 
 getent group gpio >/dev/null || groupadd --system gpio
+getent group spi >/dev/null || groupadd --system spi
 if ! id polyprune >/dev/null 2>&1; then
     useradd --system --home-dir /var/lib/polyprune --no-create-home \
-        --shell /usr/sbin/nologin --groups dialout,gpio polyprune
+        --shell /usr/sbin/nologin --groups dialout,gpio,spi polyprune
 else
-    usermod -a -G dialout,gpio polyprune
+    usermod -a -G dialout,gpio,spi polyprune
 fi
 
 python3 -m venv "$PREFIX/venv"
@@ -42,23 +43,28 @@ if [ ! -f "$ETC/config.toml" ]; then
     echo "install.sh: edit $ETC/config.toml (garden, hardware, camera) before starting"
 fi
 
-# MQTT accounts: the service's password goes to its systemd credential, the operator's is
-# printed once. Existing password files are kept.
+# MQTT accounts: the service's password goes to its systemd credential, the operator's and
+# the viewer's to files only root can read. No password is ever on a command line (ps shows
+# those) or on the terminal: the password file is written in plain text with umask 077 and
+# hashed in place by `mosquitto_passwd -U`. Existing password files are kept.
 PASSWD=/etc/mosquitto/polyprune.passwd
 if [ ! -f "$PASSWD" ]; then
-    service_pw=$(head -c 24 /dev/urandom | base64 | tr -d '/+=')
-    operator_pw=$(head -c 24 /dev/urandom | base64 | tr -d '/+=')
-    viewer_pw=$(head -c 24 /dev/urandom | base64 | tr -d '/+=')
-    touch "$PASSWD"
-    chmod 0640 "$PASSWD"
+    (
+        umask 077
+        service_pw=$(head -c 24 /dev/urandom | base64 | tr -d '/+=')
+        operator_pw=$(head -c 24 /dev/urandom | base64 | tr -d '/+=')
+        viewer_pw=$(head -c 24 /dev/urandom | base64 | tr -d '/+=')
+        printf 'polyprune:%s\noperator:%s\nviewer:%s\n' \
+            "$service_pw" "$operator_pw" "$viewer_pw" > "$PASSWD"
+        mosquitto_passwd -U "$PASSWD"
+        printf '%s\n' "$service_pw" > "$ETC/mqtt_password"
+        printf '%s\n' "$operator_pw" > "$ETC/mqtt_operator_password"
+        printf '%s\n' "$viewer_pw" > "$ETC/mqtt_viewer_password"
+    )
     chown root:mosquitto "$PASSWD"
-    mosquitto_passwd -b "$PASSWD" polyprune "$service_pw"
-    mosquitto_passwd -b "$PASSWD" operator "$operator_pw"
-    mosquitto_passwd -b "$PASSWD" viewer "$viewer_pw"
-    umask 077
-    printf '%s\n' "$service_pw" > "$ETC/mqtt_password"
-    echo "install.sh: MQTT operator password (keep it, it is not stored): $operator_pw"
-    echo "install.sh: MQTT viewer password: $viewer_pw"
+    chmod 0640 "$PASSWD"
+    echo "install.sh: MQTT passwords: operator in $ETC/mqtt_operator_password, viewer in"
+    echo "install.sh: $ETC/mqtt_viewer_password (root only: sudo cat ...)"
 fi
 [ -f "$ETC/mqtt_password" ] || install -m 0600 /dev/null "$ETC/mqtt_password"
 install -m 0644 "$SRC/deploy/mosquitto/polyprune.acl" /etc/mosquitto/polyprune.acl

@@ -242,9 +242,9 @@ class GardenApp:
 
     # -- commands --------------------------------------------------------------------------
 
-    def handle_command(self, name: str, payload: bytes) -> None:
+    def handle_command(self, name: str, payload: bytes, retained: bool = False) -> None:
         """One MQTT command (called in the loop): see CommandHandler."""
-        self.commands.handle(name, payload)
+        self.commands.handle(name, payload, retained)
 
     def _reply(self, name: str, doc: dict[str, Any]) -> None:
         if self.mqtt is not None:

@@ -22,6 +22,11 @@ from edge.app.operator import OperatorDesk
 
 log = logging.getLogger(__name__)
 Action = Callable[[int], Awaitable[Any]]
+RETAINED = ("a retained command is not acted on (the broker keeps it and gives it again at "
+            "every connection): publish it without retain; clear it with an empty retained "
+            "message")
+RETAINED_ESTOP = ("e-stopped: this e-stop was a retained message, which stops the machine at "
+                  "every connection until it is cleared (an empty retained message)")
 
 
 class CommandTarget(Protocol):
@@ -71,11 +76,19 @@ class CommandHandler:
         self.send = send
         self._spawned: set[asyncio.Task[Any]] = set()
 
-    def handle(self, name: str, payload: bytes) -> None:
-        """One command: validate, refuse with a reason, or act."""
+    def handle(self, name: str, payload: bytes, retained: bool = False) -> None:
+        """One command: validate, refuse with a reason, or act. A retained command (the
+        broker's copy of an old one, given at every subscription) is refused; a retained
+        e-stop still stops the machine (and says how to clear it)."""
         target = self.target
         if name == "estop":  # first, before parsing anything: the E goes out now
             target.estop("estop command")
+            if retained:
+                self.send(name, reply(name, "done", reason=RETAINED_ESTOP))
+                return
+        if retained:
+            self.send(name, reply(name, "refused", reason=RETAINED))
+            return
         try:
             command = parse_command(name, payload)
         except CommandError as exc:

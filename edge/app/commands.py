@@ -1,7 +1,10 @@
 """MQTT commands (`<prefix>/<garden>/cmd/<name>`) and their replies, validated with pydantic.
 
-A payload is empty or a JSON object. Every command may carry an `id` (echoed in its
-replies). Replies go to `.../cmd/<name>/result`:
+A payload is a JSON object (at most MAX_PAYLOAD_BYTES); commands without arguments may be
+empty, but `prune` and `irrigate`, which act on every plant without a choice, need one:
+`{}` says "every plant", an empty payload (what clearing a retained message sends) says
+nothing. Every command may carry an `id` (echoed in its replies). Replies go to
+`.../cmd/<name>/result`:
 
     {"command": "prune", "id": "42", "status": "accepted"}
     {"command": "prune", "id": "42", "status": "done", "detail": {...}}
@@ -79,6 +82,10 @@ MODELS: dict[str, type[_Command]] = {
 }
 
 
+MAX_PAYLOAD_BYTES = 16 * 1024  # a command is a few fields; the broker refuses more too
+NEEDS_OBJECT = frozenset({"prune", "irrigate"})  # an empty payload must not mean "all"
+
+
 class CommandError(ValueError):
     """A malformed command; the message says what is wrong."""
 
@@ -88,14 +95,21 @@ def parse_command(name: str, payload: bytes) -> _Command:
     model = MODELS.get(name)
     if model is None:
         raise CommandError(f"unknown command {name!r} (commands: {', '.join(MODELS)})")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise CommandError(f"payload of {len(payload)} bytes (at most {MAX_PAYLOAD_BYTES})")
     text = payload.decode("utf-8", errors="replace").strip()
     if not text:
+        if name in NEEDS_OBJECT:
+            raise CommandError(f"empty payload: send {{}} to {name} every plant, or name "
+                               "them (an empty message is what clearing a retained one sends)")
         doc: Any = {}
     else:
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:
             raise CommandError(f"payload is not JSON ({exc.msg} at column {exc.colno})") from None
+        except RecursionError:
+            raise CommandError("payload is nested too deeply") from None
     if not isinstance(doc, dict):
         raise CommandError("payload must be a JSON object (or empty)")
     try:

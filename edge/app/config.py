@@ -131,7 +131,9 @@ class MqttConfig(_Model):
     tls: TlsConfig | None = None
     keepalive_s: int = Field(30, ge=5, le=3600)
     reconnect_min_s: float = Field(1.0, gt=0, le=60)
-    reconnect_max_s: float = Field(60.0, gt=0, le=3600)
+    reconnect_max_s: float = Field(5.0, gt=0, le=3600,
+                                   description="the longest wait between attempts: the e-stop "
+                                               "over MQTT is back this soon after the broker")
     discovery: bool = True
     discovery_prefix: str = Field("homeassistant", min_length=1)
 

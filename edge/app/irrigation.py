@@ -10,7 +10,7 @@ from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
 from drivers.tools.toolkit import short_path
 from edge.app.context import GardenContext, Paused
-from edge.app.journal import action_key
+from edge.app.journal import action_key, manual_stamp
 from edge.app.machine import AppState
 
 
@@ -33,7 +33,7 @@ class IrrigationJob:
         half = garden.config.garden.half
         chosen = [p for p in garden.placement.plants if plants is None or p.id in plants]
         action = "irrigate-manual" if manual else "irrigate"
-        stamp = garden.clock.now().strftime("%H%M%S") if manual else None
+        stamp = manual_stamp(garden.clock.now()) if manual else None
         centres = [p.seed_cm for p in chosen]
         order = [chosen[i] for i in short_path((0.0, 0.0), centres)]
         given, skipped, failed = [], [], []

@@ -23,6 +23,7 @@ import csv
 import datetime as dt
 import io
 import json
+import secrets
 import sqlite3
 import threading
 from collections.abc import Iterable, Iterator
@@ -63,6 +64,12 @@ CREATE TABLE IF NOT EXISTS images (
     id INTEGER PRIMARY KEY AUTOINCREMENT, at TEXT NOT NULL, cycle INTEGER NOT NULL,
     day INTEGER NOT NULL, path TEXT, status TEXT NOT NULL, reason TEXT, taken_at TEXT);
 """
+
+
+def manual_stamp(now: dt.datetime) -> str:
+    """What makes a commanded action's key its own: the time and a random part (two
+    commands in the same second, or on a stopped simulated clock, are two actions)."""
+    return f"{now:%H%M%S}-{secrets.token_hex(3)}"
 
 
 def action_key(cycle: int, day: int, plant: str, action: str) -> str:

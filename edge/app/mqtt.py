@@ -39,7 +39,7 @@ from edge.app.machine import COMMANDS
 
 log = logging.getLogger(__name__)
 VERSION = "0.1.0"
-CommandHandler = Callable[[str, bytes], None]
+CommandHandler = Callable[[str, bytes, bool], None]  # name, payload, retained
 
 
 class MqttBridge:
@@ -152,7 +152,8 @@ class MqttBridge:
             if name == "tool":  # takes an argument: not a button
                 continue
             cmps[f"cmd_{name}"] = {"p": "button", "name": name.capitalize(),
-                                   "cmd_t": f"{self.base}/cmd/{name}", "pl_prs": ""}
+                                   "cmd_t": f"{self.base}/cmd/{name}",
+                                   "pl_prs": "{}" if name in ("prune", "irrigate") else ""}
         for name, comp in cmps.items():
             comp["uniq_id"] = f"{node}_{name}"
         doc = {
@@ -223,7 +224,7 @@ class MqttBridge:
             return  # our own replies (.../cmd/<name>/result) never arrive here, but be safe
         payload = bytes(message.payload)
         try:
-            self.loop.call_soon_threadsafe(self.on_command, name, payload)
+            self.loop.call_soon_threadsafe(self.on_command, name, payload, bool(message.retain))
         except RuntimeError:
             log.warning("MQTT command %s arrived after the loop closed", name)
 

@@ -17,7 +17,7 @@ from drivers.camera import CameraError, CameraSource
 from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
 from edge.app.context import GardenContext, Paused
-from edge.app.journal import action_key
+from edge.app.journal import action_key, manual_stamp
 from edge.app.machine import AppState
 from edge.app.operator import OperatorDesk
 from edge.app.planner import PlannedPrune, Sensing, plan_one, plan_session
@@ -80,7 +80,7 @@ class PruneSession:
                         plan_session, state, garden.config.garden.policy, garden.params, day,
                         history=history, sensing=self.sensing.sensing, model=self.prune_model,
                         cut=cut_effect(tool)))
-            stamp = garden.clock.now().strftime("%H%M%S") if manual else None
+            stamp = manual_stamp(garden.clock.now()) if manual else None
             name = f"{action}@{stamp}" if stamp else action
             for cut in planned:
                 await journal.run(journal.journal.plan,

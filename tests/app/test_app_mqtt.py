@@ -84,7 +84,7 @@ async def test_refused_while_estopped_then_unlock(make_app, probe: Probe) -> Non
     assert "payload ignored" in done.json()["reason"]
     assert app.machine.state == AppState.ESTOPPED
     assert app.machinery.emulator.estopped
-    probe.command("prune")
+    probe.command("prune", "{}")
     refused = await probe.wait_for("cmd/prune/result", result("prune", "refused"))
     assert refused.json()["reason"] == "cannot trigger prune while e-stopped: unlock first"
     probe.command("unlock")
@@ -143,7 +143,7 @@ async def test_pause_and_resume_during_a_prune(make_app, probe: Probe) -> None:
     assert app.machine.state == AppState.PAUSED
     assert writes[-1].value == 0  # the blade stopped when the step was aborted
     assert emulator.position_mm[2] == app.config.hardware.z_safe_mm  # tool raised
-    probe.command("prune")
+    probe.command("prune", "{}")
     refused = await probe.wait_for("cmd/prune/result", result("prune", "refused"))
     assert "paused" in refused.json()["reason"]
     probe.command("resume")

@@ -43,7 +43,8 @@ def test_unit_settings() -> None:
     text = (DEPLOY / "polyprune.service").read_text()
     for line in ("Type=notify", "Restart=on-failure", "RestartPreventExitStatus=2",
                  "ProtectSystem=strict",
-                 "SupplementaryGroups=dialout gpio", "User=polyprune", "KillSignal=SIGTERM",
+                 "SupplementaryGroups=dialout gpio spi", "DeviceAllow=char-spi rw",
+                 "User=polyprune", "KillSignal=SIGTERM",
                  "StateDirectory=polyprune"):
         assert re.search(rf"^{re.escape(line)}$", text, re.M), line
     assert re.search(r"^WatchdogSec=\d+$", text, re.M)
@@ -103,17 +104,21 @@ class Client:
 
 @pytest.mark.skipif(shutil.which("mosquitto_passwd") is None, reason="no mosquitto_passwd")
 def test_mosquitto_acl_lets_only_the_operator_command(tmp_path: Path) -> None:
+    # the accounts as install.sh makes them: plain text hashed in place, no password in argv
     passwd = tmp_path / "passwd"
-    passwd.write_text("")
-    for user in ("polyprune", "operator", "viewer"):
-        subprocess.run(["mosquitto_passwd", "-b", str(passwd), user, f"{user}-pw"], check=True,
-                       capture_output=True, timeout=30)
+    passwd.write_text("".join(f"{user}:{user}-pw\n" for user in
+                              ("polyprune", "operator", "viewer")))
+    subprocess.run(["mosquitto_passwd", "-U", str(passwd)], check=True, capture_output=True,
+                   timeout=30)
+    assert "operator-pw" not in passwd.read_text()
     port = free_port()
     conf = tmp_path / "mosquitto.conf"
+    shipped = (DEPLOY / "mosquitto" / "polyprune.conf").read_text()
     conf.write_text(f"user {getpass.getuser()}\n"  # stay who we are (files are in tmp_path)
-                    f"per_listener_settings true\nlistener {port} 127.0.0.1\n"
-                    f"allow_anonymous false\npassword_file {passwd}\n"
-                    f"acl_file {DEPLOY / 'mosquitto' / 'polyprune.acl'}\n")
+                    + shipped.replace("listener 1883 127.0.0.1", f"listener {port} 127.0.0.1")
+                    .replace("/etc/mosquitto/polyprune.passwd", str(passwd))
+                    .replace("/etc/mosquitto/polyprune.acl",
+                             str(DEPLOY / "mosquitto" / "polyprune.acl")))
     broker = subprocess.Popen([MOSQUITTO, "-c", str(conf)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     clients: list[Client] = []
@@ -147,6 +152,11 @@ def test_mosquitto_acl_lets_only_the_operator_command(tmp_path: Path) -> None:
         assert "polyprune/bed1/state" in operator.received
         assert "polyprune/bed1/cmd/prune" not in operator.received
         assert "polyprune/bed1/cmd/estop" not in operator.received
+        # a 100 kB command never reaches the service: the broker drops the client that sent it
+        operator.client.publish("polyprune/bed1/cmd/irrigate", b"{" + b" " * 100_000 + b"}",
+                                qos=0)
+        time.sleep(0.5)
+        assert service.received == ["polyprune/bed1/cmd/pause"]
     finally:
         for c in clients:
             c.stop()

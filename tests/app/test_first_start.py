@@ -46,7 +46,7 @@ async def test_a_machine_not_commissioned_is_never_opened(tmp_path: Path, broker
                                          "not commissioned")
             assert event.json()["missing"] == doc["missing_measurements"]
             for name in ("irrigate", "prune", "capture", "unlock"):
-                probe.command(name)
+                probe.command(name, "{}")
                 refused = await probe.wait_for(f"cmd/{name}/result", result(name, "refused"))
                 assert "not commissioned" in refused.json()["reason"]
                 assert "tools.halves.left" in refused.json()["reason"]

@@ -52,7 +52,15 @@ def test_allowed_commands() -> None:
 
 
 def test_commands_are_validated() -> None:
-    assert parse_command("prune", b"") == PruneCommand()
+    assert parse_command("prune", b"{}") == PruneCommand()
+    for everything in ("prune", "irrigate"):  # an empty message never means every plant
+        with pytest.raises(CommandError, match=r"empty payload: send \{\}"):
+            parse_command(everything, b"")
+    assert parse_command("pause", b"") is not None
+    with pytest.raises(CommandError, match="nested too deeply"):
+        parse_command("prune", b"[" * 8000 + b"]" * 8000)
+    with pytest.raises(CommandError, match="payload of 20000 bytes"):
+        parse_command("irrigate", b" " * 20_000)
     cmd = parse_command("prune", b'{"plant": "kale_1", "rate": 0.2, "id": "7"}')
     assert isinstance(cmd, PruneCommand) and cmd.plant == "kale_1" and cmd.id == "7"
     cmd = parse_command("irrigate", b'{"plants": ["a"], "dose_ml": 50}')

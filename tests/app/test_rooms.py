@@ -237,8 +237,13 @@ async def test_commands_are_validated_refused_or_dispatched(garden: Garden) -> N
     await asyncio.sleep(0.01)
     assert replies[-1][1]["status"] == "failed" and replies[-1][1]["reason"] == "no camera"
     target.busy = True
-    handler.handle("prune", b"")
+    handler.handle("prune", b"{}")
     assert replies[-1][1]["status"] == "refused" and "still running" in replies[-1][1]["reason"]
+    target.busy = False
+    handler.handle("irrigate", b"{}", retained=True)  # the broker's old copy: not acted on
+    assert replies[-1][1]["status"] == "refused" and "retained" in replies[-1][1]["reason"]
+    handler.handle("estop", b"", retained=True)  # stops all the same, and says why
+    assert target.calls[-1] == "estop" and "retained" in replies[-1][1]["reason"]
     handler.handle("correct", b'{"plant": "kale_1", "skip": true}')
     assert replies[-1][1]["status"] == "refused"  # nothing waits for a correction
 
