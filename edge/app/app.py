@@ -322,8 +322,7 @@ class GardenApp:
 
     def resume(self) -> None:
         """Carry on where the pause stopped."""
-        back = self.machine.paused_from or AppState.IDLE
-        self.machine.to(back, "resume command")
+        self.machine.resume("resume command")
         self._resume.set()
 
     def estop(self, reason: str) -> None:

@@ -5,7 +5,8 @@
                                              nothing moves; only a stop leaves it
     idle -> irrigating | sensing | pruning   scheduled or commanded work
     sensing -> planning -> pruning -> idle   a prune session (planning: policy + points)
-    irrigating | sensing | planning | pruning -> paused -> (back where it was)
+    irrigating | sensing | planning | pruning -> paused -> (back where it was: the phase the
+                                             action reached while paused)
     any -> e-stopped                         the e-stop (only `unlock` leaves it: -> idle)
     any -> fault                             an unrecoverable error (only `unlock` leaves it)
 
@@ -69,6 +70,7 @@ class Machine:
         self.state = AppState.STARTING
         self.paused_from: AppState | None = None
         self.missing: list[str] = []  # what a not-commissioned machine still needs measured
+        self._resuming = False
         self._listeners: list[Callable[[AppState, AppState, str], None]] = []
 
     def listen(self, listener: Callable[[AppState, AppState, str], None]) -> None:
@@ -76,9 +78,17 @@ class Machine:
         self._listeners.append(listener)
 
     def to(self, new: AppState, reason: str) -> None:
-        """Go to `new` (IllegalTransition if the table forbids it; staying is a no-op)."""
+        """Go to `new` (IllegalTransition if the table forbids it; staying is a no-op).
+
+        While paused, an action that moves on to its next phase (sensing -> planning ->
+        pruning) does not leave the pause: it becomes where resume goes back to, and the
+        action waits at its next checkpoint."""
         old = self.state
         if new == old:
+            return
+        if old == AppState.PAUSED and new in WORKING and not self._resuming:
+            self.paused_from = new
+            log.info("paused: %s waits for resume (%s)", new, reason)
             return
         if new not in TRANSITIONS[old]:
             raise IllegalTransition(f"{old} -> {new} is not a legal transition ({reason})")
@@ -93,6 +103,16 @@ class Machine:
                 listener(old, new, reason)
             except Exception:
                 log.exception("state listener failed")
+
+    def resume(self, reason: str) -> AppState:
+        """Leave the pause for where the action is (idle when it ended meanwhile)."""
+        back = self.paused_from or AppState.IDLE
+        self._resuming = True
+        try:
+            self.to(back, reason)
+        finally:
+            self._resuming = False
+        return back
 
     @property
     def working(self) -> bool:

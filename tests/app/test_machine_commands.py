@@ -16,7 +16,7 @@ def test_transitions_are_logged_and_illegal_ones_refused() -> None:
     machine.to(AppState.PRUNING, "prune day")
     machine.to(AppState.PAUSED, "pause")
     assert machine.paused_from == AppState.PRUNING
-    machine.to(AppState.PRUNING, "resume")
+    assert machine.resume("resume") == AppState.PRUNING
     machine.to(AppState.ESTOPPED, "estop")
     assert seen[-1] == ("pruning", "e-stopped", "estop")
     with pytest.raises(IllegalTransition):
@@ -75,3 +75,16 @@ def test_commands_are_validated() -> None:
     ]:
         with pytest.raises(CommandError, match=fragment):
             parse_command(name, payload)
+
+
+def test_a_pause_holds_while_the_action_moves_on_to_its_next_phase() -> None:
+    machine = Machine()
+    machine.to(AppState.IDLE, "up")
+    machine.to(AppState.SENSING, "estimate")
+    machine.to(AppState.PAUSED, "pause command")
+    machine.to(AppState.PLANNING, "the estimate is done")  # the worker's job finished
+    machine.to(AppState.PRUNING, "planned")
+    assert machine.state == AppState.PAUSED and machine.paused_from == AppState.PRUNING
+    assert machine.refusal("resume") is None
+    machine.resume("resume command")
+    assert machine.state == AppState.PRUNING

@@ -358,6 +358,25 @@ async def test_a_prune_session_goes_on_with_its_planned_cuts_and_skips_done_ones
     assert "pruned" in garden.types()
 
 
+async def test_a_prune_session_paused_while_sensing_waits_before_its_first_cut(
+    garden: Garden,
+) -> None:
+    cut = PlannedPrune("kale_1", (30.0, 30.0), 10.0, (38.0, 30.0), 0.15, "planned")
+    garden.journal.plan(action_key(1, 31, "kale_1", "prune"), 1, 31, "kale_1", "prune",
+                        {**cut.to_dict(), "tool": "rotary"})
+    garden.machine.to(AppState.SENSING, "session")
+    garden.machine.to(AppState.PAUSED, "pause command")
+    garden.paused.clear()
+    sensing = SensingJob(garden, FakeCamera(None), None)  # type: ignore[arg-type]
+    session = asyncio.ensure_future(PruneSession(garden, sensing, OperatorDesk(garden)).run(31))
+    await asyncio.sleep(0.05)
+    assert garden.machine.state == AppState.PAUSED and not session.done()
+    assert garden.machinery.cuts == []  # it did not cut while paused
+    garden.machine.resume("resume command")
+    garden.paused.set()
+    assert (await session)["pruned"] == ["kale_1"]
+
+
 # -- the schedule -------------------------------------------------------------------------------
 
 
