@@ -607,6 +607,8 @@ class FirmwareEmulator:
         while True:
             if self._pending is not None:
                 line, self._pending = self._pending, None
+                # the firmware's loop ran its guard ticks up to the moment the line completed
+                self._check_pin_guard()
                 await self._execute(line)
                 self._check_emergency_stop()
                 self._periodic_reports()

@@ -9,8 +9,10 @@ or an emulator's pty). It opens the port exclusively and without asserting DTR (
 Arduino resets on DTR and loses its position), and runs a connection state machine:
 
     CONNECTING   open the port; wait for the banner or a heartbeat (or probe with F83)
-    CONFIGURING  upload the parameters (F22), then `F22 P2 V1`, check the version (F83),
-                 home the axes configured to home at start
+    CONFIGURING  the configured outputs to their safe states, read back (F43, F41, F42;
+                 servos F61) before anything else; upload the parameters (F22), then
+                 `F22 P2 V1`, check the version (F83), home the axes configured to home
+                 at start
     READY        commands run, one at a time
     ESTOPPED     after `emergency_stop()` or an e-stop the firmware reports: only F09,
                  F20-F22 and F81-F83 are sent until `unlock()`
@@ -149,10 +151,16 @@ class LinkConfig:
     for an F84 zero); `stop_timeout_s` how long to wait to see the firmware stop after
     giving up on a command; `estop_retry_s` the period of `E` while an e-stop is not yet
     confirmed and the firmware does not answer the probe.
+    `safe_pins` (pin -> digital value) and `safe_servos` (servo pin -> degrees) are the
+    safe states of what the board drives (a blade's motor off, a valve closed, servos
+    stowed): written first on every fresh link, before the parameters and any move, the
+    pins read back; a pin that does not read back its safe value fails the configuration.
     """
 
     port: str
     parameters: Mapping[int, int] = field(default_factory=dict)
+    safe_pins: Mapping[int, int] = field(default_factory=dict)
+    safe_servos: Mapping[int, int] = field(default_factory=dict)
     home_at_start: tuple[str, ...] = ()
     version_prefix: str = "6.6."
     baudrate: int = 115200
@@ -181,6 +189,16 @@ class LinkConfig:
                 raise ValueError(f"{name} must be > 0")
         normalized = {P.param_id(key): int(value) for key, value in self.parameters.items()}
         object.__setattr__(self, "parameters", normalized)  # ids, whatever the keys were
+        for pin, value in self.safe_pins.items():
+            _check_writable(pin)
+            if value not in (0, 1):
+                raise ValueError(f"safe_pins: pin {pin}: a digital value is 0 or 1, not {value}")
+        for pin, angle_deg in self.safe_servos.items():
+            if pin not in SERVO_PINS:
+                raise ValueError(f"safe_servos: pin {pin} has no servo header "
+                                 f"(servo pins: {SERVO_PINS})")
+            if not 0 <= angle_deg <= 180:
+                raise ValueError(f"safe_servos: pin {pin}: {angle_deg} outside 0-180 degrees")
 
 
 @dataclass
@@ -771,6 +789,9 @@ class FarmbotLink:
                 if remaining <= 0:
                     raise _NoReply(tx)
                 await asyncio.wait([tx.future], timeout=remaining)  # neither raises nor cancels
+        except asyncio.CancelledError:
+            await self._finish_cancelled(tx)
+            raise
         finally:
             if self._tx is tx:
                 self._tx = None
@@ -778,6 +799,21 @@ class FarmbotLink:
                 tx.future.cancel()
             elif not tx.future.cancelled():
                 tx.future.exception()  # mark it retrieved
+
+    async def _finish_cancelled(self, tx: _Transaction) -> None:
+        """The caller of `tx` was cancelled, but the firmware still runs it: stop a move
+        (`@`), and wait (bounded) for its final reply, so that its echo and reply are not
+        taken for those of the next command (the cleanup that usually follows)."""
+        if tx.future.done() or self._transport is None:
+            return
+        loop = asyncio.get_running_loop()
+        end = tx.deadline
+        if tx.code in MOTION_CODES:
+            self._write_raw(b"@")
+            end = min(end, loop.time() + self.config.stop_timeout_s)
+        while not tx.future.done() and (remaining := end - loop.time()) > 0:
+            with contextlib.suppress(asyncio.CancelledError):  # raised once, by the caller
+                await asyncio.wait([tx.future], timeout=remaining)
 
     async def _recover(
         self,
@@ -1319,8 +1355,33 @@ class FarmbotLink:
                         self.config.banner_timeout_s)
             self._in_banner = False
 
+    async def _make_outputs_safe(self, session: int) -> None:
+        """The configured outputs to their safe states, the pins read back (InvalidCommand
+        when one does not hold). Skipped while e-stopped: the firmware's E already zeroed
+        every pin it wrote and detached the servos."""
+        for pin, value in sorted(self.config.safe_pins.items()):
+            await self._run(Command.make("F43", P=pin, M=int(PinMode.OUTPUT)), kind="write",
+                            internal=True, session=session)
+            await self._run(Command.make("F41", P=pin, V=value, M=int(ValueMode.DIGITAL)),
+                            kind="write", internal=True, session=session)
+            reports = await self._run(Command.make("F42", P=pin, M=int(ValueMode.DIGITAL)),
+                                      kind="query", internal=True, session=session)
+            got = next((r.get("V") for r in reports if r.code == R_PIN and r.get("P") == pin),
+                       None)
+            if got is None or int(got) != value:
+                raise InvalidCommand(f"pin {pin} reads {got} after writing its safe value "
+                                     f"{value}", code=14)
+        for pin, angle_deg in sorted(self.config.safe_servos.items()):
+            await self._run(Command.make("F61", P=pin, V=int(angle_deg)), kind="write",
+                            internal=True, session=session)
+        if self.config.safe_pins or self.config.safe_servos:
+            log.info("outputs safe on %s: pins %s, servos %s", self._path,
+                     dict(self.config.safe_pins), dict(self.config.safe_servos))
+
     async def _configure(self) -> None:
         session = self._session
+        if not self._estop_latched:
+            await self._make_outputs_safe(session)
         self._values = P.merged(self.config.parameters)
         self._values[P.CONFIG_OK] = 1
         for pid in sorted(self.config.parameters):

@@ -45,7 +45,7 @@ from drivers.tools.errors import (
 )
 from drivers.tools.geometry import BedTransform, rotary_cut_axis, shears_cut_angle_deg
 from drivers.tools.records import IrrigationRecord, PartRecord, PruneRecord, StepRecord
-from drivers.tools.toolkit import ToolKit, firmware_parameters, short_path
+from drivers.tools.toolkit import ToolKit, firmware_parameters, safe_outputs, short_path
 
 __all__ = [
     "BedHalf",
@@ -81,6 +81,7 @@ __all__ = [
     "TravelRefused",
     "firmware_parameters",
     "rotary_cut_axis",
+    "safe_outputs",
     "shears_cut_angle_deg",
     "short_path",
 ]

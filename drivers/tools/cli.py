@@ -53,7 +53,7 @@ from drivers.tools.config import ToolsConfig
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
 from drivers.tools.errors import SequenceFailed, ToolConfigError, ToolError
 from drivers.tools.records import STEP_OBSERVER, PartRecord, StepLog, StepRecord
-from drivers.tools.toolkit import ToolKit, firmware_parameters
+from drivers.tools.toolkit import ToolKit, firmware_parameters, safe_outputs
 from edge.errors import UserError
 
 PARTS = ("rotary", "shears", "nozzle", "depth", "tool")
@@ -175,6 +175,10 @@ def run_hw_part(args: argparse.Namespace) -> int:
     variant = getattr(args, "variant", None)
     if variant is not None and variant not in config.rotary.variants:
         raise UserError(f"--variant {variant}: unknown ({sorted(config.rotary.variants)})")
+    run_s = getattr(args, "run_s", None)
+    if run_s is not None and run_s > config.rotary.motor_max_on_s:
+        raise UserError(f"--run-s {run_s:g}: longer than tools.rotary.motor_max_on_s "
+                        f"{config.rotary.motor_max_on_s:g} (the motor's pin guard would stop it)")
     mounted = getattr(args, "mounted", None)
     if mounted is not None and mounted != "none" and mounted not in config.slots():
         raise UserError(f"--mounted {mounted}: not a tool of the rack ({sorted(config.slots())}"
@@ -264,8 +268,10 @@ async def _hw_part(args: argparse.Namespace, config: ToolsConfig, limits: Gantry
             server = PtyServer(EmulatorOptions(time_scale=args.time_scale).build())
             port = await server.start()
             stack.push_async_callback(server.stop)
+        safe_pins, safe_servos = safe_outputs(config)
         link = FarmbotLink(LinkConfig(port, parameters=parameters, time_scale=args.time_scale,
-                                      home_at_start=("z", "y", "x")))
+                                      home_at_start=("z", "y", "x"), safe_pins=safe_pins,
+                                      safe_servos=safe_servos))
         stack.push_async_callback(link.close)
         out = sys.stderr if args.json else sys.stdout
         print(f"  connect {port}: ...", file=out, flush=True)

@@ -211,6 +211,10 @@ class RotaryConfig(_Model):
     spin_up_s: float = Field(0.5, ge=0, le=10, description="motor on before lowering, s")
     cut_speed_pct: float = Field(50.0, gt=0, le=100, description="z speed into the canopy")
     return_after_cut: bool = Field(False, description="put the tool back in its slot after a cut")
+    motor_max_on_s: float = Field(60.0, ge=1, le=600,
+                                  description="the longest the motor may run (firmware pin "
+                                              "guard or GPIO timer), s")
+    motor_pin_guard: int = Field(2, ge=1, le=5, description="firmware pin guard used (1-5)")
 
     @model_validator(mode="after")
     def _one_per_axis(self) -> RotaryConfig:
@@ -373,6 +377,10 @@ class ToolsConfig(_Model):
         if isinstance(self.depth.input, FirmwareAnalogInput):
             claim("depth.input", "firmware", self.depth.input.pin)
         claim("tool_verification_pin", "firmware", self.tool_verification_pin)
+        if (self.rotary.motor.kind == self.nozzle.valve.kind == "firmware"
+                and self.rotary.motor_pin_guard == self.nozzle.pin_guard):
+            raise ValueError(f"rotary.motor_pin_guard and nozzle.pin_guard are both "
+                             f"{self.nozzle.pin_guard}: each output needs its own pin guard")
         slots = {name: v.slot for name, v in self.rotary.variants.items()}
         if self.nozzle.slot is not None:
             if "nozzle" in slots:

@@ -52,6 +52,7 @@ from drivers.tools.errors import DeviceClosed, ToolConfigError
 
 log = logging.getLogger(__name__)
 ANALOG_MAX = 1023
+SERVO_STOP_DEG = 90  # a continuous servo on a firmware header stands still here
 
 
 def make_pin_factory(name: str | None = None) -> Any:
@@ -313,7 +314,7 @@ class FirmwareSpeedServo(SpeedServo):
         self.gantry = gantry
 
     async def _write(self, speed: float) -> None:
-        await self.gantry.set_servo(self.pin, round(90 + 90 * speed))
+        await self.gantry.set_servo(self.pin, round(SERVO_STOP_DEG + 90 * speed))
 
 
 # -- analog input ----------------------------------------------------------------------------

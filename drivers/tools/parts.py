@@ -3,11 +3,12 @@
 Each part is built on the small interfaces of `outputs` and knows its safe state:
 motor off; shears open, closer stopped, tilted horizontal; valve closed.
 
-The valve can never stay open longer than `NozzleConfig.valve_max_open_s`, even when the
-controller hangs or dies: on a firmware pin the firmware's own pin guard (parameters
-201-223: pin, timeout s, active state) closes it, and the parameters from
-`Nozzle.firmware_parameters()` belong in the link's configuration so they are uploaded
-after every firmware reset; on a GPIO pin a timer thread (not the event loop) closes it.
+The valve can never stay open longer than `NozzleConfig.valve_max_open_s`, nor the rotary
+motor run longer than `RotaryConfig.motor_max_on_s`, even when the controller hangs or
+dies: on a firmware pin the firmware's own pin guard (parameters 201-223: pin, timeout s,
+active state) turns it off, and the parameters from `tool_pin_guards()` belong in the
+link's configuration so they are uploaded after every firmware reset; on a GPIO pin a timer
+thread (not the event loop) turns it off while this process lives.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 
 from drivers.farmbot import params as P
 from drivers.farmbot.gantry import Gantry
-from drivers.tools.config import NozzleConfig, RotaryConfig, ShearsConfig
+from drivers.tools.config import NozzleConfig, OutputConfig, RotaryConfig, ShearsConfig, ToolsConfig
 from drivers.tools.errors import ToolConfigError, ToolError
 from drivers.tools.geometry import servo_angle_for_cut
 from drivers.tools.outputs import (
@@ -36,23 +37,85 @@ log = logging.getLogger(__name__)
 Sleep = Callable[[float], Awaitable[None]]
 
 
-def pin_guard_parameters(config: NozzleConfig) -> dict[int, int]:
-    """Firmware pin guard parameters (pin, timeout s, active state) for a valve on a
-    firmware pin; empty for a GPIO valve.
+def pin_guard_parameters(output: OutputConfig, guard: int, max_on_s: float) -> dict[int, int]:
+    """Firmware pin guard `guard` (1-5) parameters (pin, timeout s, active state) that
+    turn `output` off `max_on_s` s after it went on, at the latest; empty for a GPIO output.
 
     The firmware counts the seconds its once-a-second check sees the pin active, so a
-    guard of T closes the valve between T - 1 and T seconds after it opened. T is
-    valve_max_open_s rounded up, plus 1: no dose (at most valve_max_open_s) is cut short,
-    and a valve this host left open closes within valve_max_open_s + 2 s."""
-    valve = config.valve
-    if valve.kind != "firmware":
+    guard of T turns the output off between T - 1 and T seconds after it went on. T is
+    max_on_s rounded up, plus 1: nothing that lasts at most max_on_s is cut short, and an
+    output this host left on goes off within max_on_s + 2 s."""
+    if output.kind != "firmware":
         return {}
-    base = P.PIN_GUARD_BASES[config.pin_guard - 1]
+    base = P.PIN_GUARD_BASES[guard - 1]
     return {
-        base: valve.pin,
-        base + 1: math.ceil(config.valve_max_open_s) + 1,
-        base + 2: 1 if valve.active_high else 0,
+        base: output.pin,
+        base + 1: math.ceil(max_on_s) + 1,
+        base + 2: 1 if output.active_high else 0,
     }
+
+
+def tool_pin_guards(config: ToolsConfig) -> dict[int, int]:
+    """The pin guards of the tools' outputs on firmware pins: the water valve
+    (NozzleConfig.valve_max_open_s) and the rotary motor (RotaryConfig.motor_max_on_s)."""
+    return {
+        **pin_guard_parameters(config.nozzle.valve, config.nozzle.pin_guard,
+                               config.nozzle.valve_max_open_s),
+        **pin_guard_parameters(config.rotary.motor, config.rotary.motor_pin_guard,
+                               config.rotary.motor_max_on_s),
+    }
+
+
+async def ensure_parameters(gantry: Gantry, parameters: dict[int, int], what: str) -> None:
+    """Write `parameters` where the firmware's differ, then read each back; ToolError
+    naming `what` (the output they protect) when one does not hold."""
+    for pid, value in parameters.items():
+        if gantry.link.parameters.get(pid) != value:
+            await gantry.link.write_param(pid, value)
+    for pid, value in parameters.items():
+        if (got := await gantry.link.read_param(pid)) != value:
+            raise ToolError(f"pin guard parameter {pid} reads {got}, not {value}: "
+                            f"the {what} would not be turned off by the firmware")
+
+
+class LimitTimer:
+    """Turns a GPIO switch off from a thread (not the event loop) when it stayed on longer
+    than `limit_s` real seconds: the host's own backstop where no firmware guard exists."""
+
+    def __init__(self, switch: GpioSwitch, limit_s: float) -> None:
+        self.switch = switch
+        self.limit_s = limit_s
+        self.trips = 0  # how often it had to turn the switch off
+        self._timer: threading.Timer | None = None
+        self._lock = threading.Lock()
+
+    def arm(self) -> None:
+        """Start (or restart) the limit."""
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+            timer = threading.Timer(self.limit_s, self._expired)
+            timer.daemon = True
+            timer.name = f"{self.switch.name}-limit"
+            self._timer = timer
+            timer.start()
+
+    def disarm(self) -> None:
+        """Stop the limit (the switch went off in time)."""
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
+    def _expired(self) -> None:
+        with self._lock:
+            self._timer = None
+        if self.switch.closed:
+            return
+        self.switch.write_now(False)
+        self.trips += 1
+        log.critical("%s on longer than %.1f s: turned off by its limit timer",
+                     self.switch.name, self.limit_s)
 
 
 class RotaryPruner:
@@ -61,19 +124,51 @@ class RotaryPruner:
     def __init__(self, motor: Switch, config: RotaryConfig) -> None:
         self.motor = motor
         self.config = config
+        # a GPIO motor has no firmware pin guard: a timer thread stands in while the host runs
+        self.limit = (LimitTimer(motor, config.motor_max_on_s)
+                      if isinstance(motor, GpioSwitch) else None)
 
     @property
     def running(self) -> bool:
         """Whether the motor was last switched on."""
         return self.motor.is_on
 
+    def firmware_parameters(self) -> dict[int, int]:
+        """The motor's pin guard parameters (empty for a GPIO motor)."""
+        return pin_guard_parameters(self.config.motor, self.config.motor_pin_guard,
+                                    self.config.motor_max_on_s)
+
+    async def prepare(self, gantry: Gantry | None) -> None:
+        """Motor off; on a firmware pin, (re)write and check its pin guard."""
+        await self.make_safe()
+        guard = self.firmware_parameters()
+        if guard and gantry is not None:
+            await ensure_parameters(gantry, guard, self.motor.name)
+
     async def spin(self, on: bool) -> None:
         """Motor on (True) or off (False)."""
-        await self.motor.set(on)
+        if not on:
+            await self.make_safe()
+            return
+        if self.limit is not None:
+            self.limit.arm()
+        try:
+            await self.motor.set(True)
+        except BaseException:
+            await self.make_safe()
+            raise
 
     async def make_safe(self) -> None:
         """Motor off."""
+        if self.limit is not None:
+            self.limit.disarm()
         await self.motor.set(False)
+
+    def force_safe_now(self) -> None:
+        """Turn a GPIO motor off synchronously (a firmware motor relies on e-stop / guard)."""
+        if self.limit is not None:
+            self.limit.disarm()
+        self.motor.force_safe_now()
 
 
 class Shears:
@@ -147,9 +242,13 @@ class Nozzle:
         self.config = config
         self.sleep = sleep
         self.time_scale = time_scale  # machine seconds per real second of `sleep`
-        self._timer: threading.Timer | None = None
-        self._lock = threading.Lock()
-        self.guard_trips = 0  # how often the GPIO timer had to close the valve
+        self.limit = (LimitTimer(valve, config.valve_max_open_s)
+                      if isinstance(valve, GpioSwitch) else None)
+
+    @property
+    def guard_trips(self) -> int:
+        """How often the GPIO limit timer had to close the valve."""
+        return self.limit.trips if self.limit is not None else 0
 
     @property
     def is_open(self) -> bool:
@@ -158,20 +257,15 @@ class Nozzle:
 
     def firmware_parameters(self) -> dict[int, int]:
         """The pin guard parameters for this valve (see pin_guard_parameters)."""
-        return pin_guard_parameters(self.config)
+        return pin_guard_parameters(self.config.valve, self.config.pin_guard,
+                                    self.config.valve_max_open_s)
 
     async def prepare(self, gantry: Gantry | None) -> None:
         """Close the valve; on a firmware pin, (re)write and check the pin guard parameters."""
         await self.close()
         guard = self.firmware_parameters()
         if guard and gantry is not None:
-            for pid, value in guard.items():
-                if gantry.link.parameters.get(pid) != value:
-                    await gantry.link.write_param(pid, value)
-            for pid, value in guard.items():
-                if (got := await gantry.link.read_param(pid)) != value:
-                    raise ToolError(f"pin guard parameter {pid} reads {got}, not {value}: "
-                                    f"the valve would not be closed by the firmware")
+            await ensure_parameters(gantry, guard, self.valve.name)
 
     def open_time_s(self, dose_ml: float) -> float:
         """Seconds the valve stays open for `dose_ml`; ToolConfigError beyond the limit."""
@@ -188,8 +282,8 @@ class Nozzle:
 
     async def open(self) -> None:
         """Open the valve (a GPIO valve gets its limit timer first)."""
-        if isinstance(self.valve, GpioSwitch):
-            self._arm_timer()
+        if self.limit is not None:
+            self.limit.arm()
         try:
             await self.valve.set(True)
         except BaseException:
@@ -198,7 +292,8 @@ class Nozzle:
 
     async def close(self) -> None:
         """Close the valve and disarm the timer."""
-        self._disarm_timer()
+        if self.limit is not None:
+            self.limit.disarm()
         await self.valve.set(False)
 
     async def dose(self, dose_ml: float) -> Dose:
@@ -237,32 +332,6 @@ class Nozzle:
 
     def force_safe_now(self) -> None:
         """Close a GPIO valve synchronously (a firmware valve relies on e-stop / pin guard)."""
-        self._disarm_timer()
+        if self.limit is not None:
+            self.limit.disarm()
         self.valve.force_safe_now()
-
-    def _arm_timer(self) -> None:
-        with self._lock:
-            if self._timer is not None:
-                self._timer.cancel()
-            timer = threading.Timer(self.config.valve_max_open_s, self._expired)
-            timer.daemon = True
-            timer.name = f"{self.valve.name}-limit"
-            self._timer = timer
-            timer.start()
-
-    def _disarm_timer(self) -> None:
-        with self._lock:
-            if self._timer is not None:
-                self._timer.cancel()
-                self._timer = None
-
-    def _expired(self) -> None:
-        with self._lock:
-            self._timer = None
-        assert isinstance(self.valve, GpioSwitch)
-        if self.valve.closed:
-            return
-        self.valve.write_now(False)
-        self.guard_trips += 1
-        log.critical("%s open longer than %.1f s: closed by its limit timer",
-                     self.valve.name, self.config.valve_max_open_s)

@@ -60,13 +60,15 @@ from drivers.tools.geometry import (
 )
 from drivers.tools.motion import SafeMotion
 from drivers.tools.outputs import (
+    SERVO_STOP_DEG,
+    FirmwareSwitch,
     build_analog_input,
     build_angle_servo,
     build_speed_servo,
     build_switch,
     make_pin_factory,
 )
-from drivers.tools.parts import Nozzle, RotaryPruner, Shears, pin_guard_parameters
+from drivers.tools.parts import Nozzle, RotaryPruner, Shears, tool_pin_guards
 from drivers.tools.rack import UNKNOWN, ToolRack
 from drivers.tools.records import IrrigationRecord, Outcome, PlantDose, PruneRecord, StepLog
 
@@ -77,11 +79,28 @@ Point = tuple[float, float]
 
 
 def firmware_parameters(config: ToolsConfig) -> dict[int, int]:
-    """Firmware parameters the tools need uploaded after every reset (the valve's pin guard).
-
-    Merge them into `LinkConfig.parameters`.
+    """Firmware parameters the tools need uploaded after every reset (the pin guards of the
+    valve and the rotary motor). Merge them into `LinkConfig.parameters`.
     """
-    return pin_guard_parameters(config.nozzle)
+    return tool_pin_guards(config)
+
+
+def safe_outputs(config: ToolsConfig) -> tuple[dict[int, int], dict[int, int]]:
+    """The tools' outputs on firmware pins in their safe states, for
+    `LinkConfig.safe_pins` (pin -> value: motor off, valve closed) and
+    `LinkConfig.safe_servos` (pin -> degrees: closer stopped, shears stowed): the link
+    writes them first on every fresh link, before any move or homing."""
+    pins: dict[int, int] = {}
+    for output in (config.rotary.motor, config.nozzle.valve):
+        if output.kind == "firmware":
+            pins[output.pin] = 0 if output.active_high else 1
+    servos: dict[int, int] = {}
+    shears = config.shears
+    for servo, angle_deg in ((shears.closer, SERVO_STOP_DEG), (shears.tilt, shears.tilt_stowed_deg),
+                             (shears.angle, shears.angle_stowed_deg)):
+        if servo.kind == "firmware":
+            servos[servo.pin] = round(angle_deg)
+    return pins, servos
 
 
 def short_path(start: Point, points: Sequence[Point]) -> list[int]:
@@ -198,6 +217,7 @@ class ToolKit:
         are safe, and sequences that need the rack fail until name_tool() names it."""
         for part in self._parts:
             await part.prepare()
+        await self.rotary.prepare(self.gantry)
         await self.nozzle.prepare(self.gantry)
         await self.shears.stow()
         await self.rack.prepare()
@@ -236,9 +256,9 @@ class ToolKit:
 
     def force_safe_now(self) -> None:
         """Synchronously drive every GPIO part safe (firmware parts: see emergency_stop)."""
-        nozzle = getattr(self, "nozzle", None)  # absent when construction failed early
-        if nozzle is not None:
-            nozzle.force_safe_now()
+        for guarded in (getattr(self, "rotary", None), getattr(self, "nozzle", None)):
+            if guarded is not None:  # absent when construction failed early
+                guarded.force_safe_now()
         for part in self._parts:
             try:
                 part.force_safe_now()
@@ -287,6 +307,12 @@ class ToolKit:
             self.force_safe_now()
         elif state in (LinkState.CONNECTING, LinkState.CONFIGURING):
             self._reprepare = True  # a reset forgets pin modes and detaches the servos
+        elif state == LinkState.READY and self._reprepare:
+            # the link wrote its safe pins before anything else: the outputs are off
+            safe_pins = self.gantry.link.config.safe_pins
+            for part in self._parts:
+                if isinstance(part, FirmwareSwitch) and part.pin in safe_pins:
+                    part.is_on = False
 
     async def pause(self, seconds: float) -> None:
         """Wait `seconds` (machine time: divided by `time_scale` against an emulator that

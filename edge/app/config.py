@@ -389,11 +389,18 @@ class AppConfig(_Model):
         if self.schedule.prune_first_day >= self.garden.cycle_days:
             raise ValueError("schedule.prune_first_day must lie inside the cycle "
                              "(below garden.cycle_days)")
-        for pid, value in pin_guard_parameters(self.tools.nozzle).items():
-            name = P.BY_ID[pid].name
-            if self.hardware.firmware.parameters.get(name, value) != value:
-                raise ValueError(f"hardware.firmware.parameters.{name}: the water valve's pin "
-                                 f"guard needs {value} (tools.nozzle)")
+        rotary, nozzle = self.tools.rotary, self.tools.nozzle
+        for what, key, guard in (
+            ("the water valve", "tools.nozzle",
+             pin_guard_parameters(nozzle.valve, nozzle.pin_guard, nozzle.valve_max_open_s)),
+            ("the rotary motor", "tools.rotary",
+             pin_guard_parameters(rotary.motor, rotary.motor_pin_guard, rotary.motor_max_on_s)),
+        ):
+            for pid, value in guard.items():
+                name = P.BY_ID[pid].name
+                if self.hardware.firmware.parameters.get(name, value) != value:
+                    raise ValueError(f"hardware.firmware.parameters.{name}: {what}'s pin "
+                                     f"guard needs {value} ({key})")
         return self
 
     def data_path(self, path: Path) -> Path:

@@ -24,7 +24,7 @@ from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
 from drivers.tools.records import IrrigationRecord, PruneRecord
-from drivers.tools.toolkit import ToolKit, firmware_parameters
+from drivers.tools.toolkit import ToolKit, firmware_parameters, safe_outputs
 from edge.app.config import AppConfig
 
 if TYPE_CHECKING:  # the twin is imported only when a configuration names it
@@ -134,8 +134,11 @@ class Hardware:
             self.rack_twin = RackTwin(self.emulator, self.tools_config.slots(),
                                       verification_pin=self.tools_config.tool_verification_pin)
         parameters = {**hw.firmware.values(), **firmware_parameters(self.tools_config)}
+        safe_pins, safe_servos = safe_outputs(self.tools_config)
         options: dict[str, Any] = {
             "parameters": parameters,
+            "safe_pins": safe_pins,
+            "safe_servos": safe_servos,
             "home_at_start": ("z", "y", "x") if hw.home_at_start else (),
             "time_scale": hw.time_scale if self.emulated else 1.0,
             "homing_timeout_s": hw.homing_timeout_s,

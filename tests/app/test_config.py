@@ -172,6 +172,8 @@ def test_the_firmware_parameters_are_configuration(tmp_path: Path) -> None:
          "PARAM_CONFIG_OK: the link sets it itself"),
         ("[hardware.firmware.parameters]\nPIN_GUARD_1_TIME_OUT = 600\n",
          "PIN_GUARD_1_TIME_OUT: the water valve's pin guard needs 11"),
+        ("[hardware.firmware.parameters]\nPIN_GUARD_2_PIN_NR = 9\n",
+         "PIN_GUARD_2_PIN_NR: the rotary motor's pin guard needs 48"),
     ):
         with pytest.raises(UserError, match=re.escape(expected)):
             load_config(write(tmp_path, base + extra), env={})

@@ -23,7 +23,7 @@ from drivers.farmbot.pty_server import PtyServer
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
-from drivers.tools.toolkit import ToolKit, firmware_parameters
+from drivers.tools.toolkit import ToolKit, firmware_parameters, safe_outputs
 
 TIME_SCALE = 100.0  # firmware time runs 100x real time
 LIMITS = GantryLimits(x_max_mm=2900, y_max_mm=1400, z_soil_mm=-400)
@@ -113,8 +113,10 @@ async def rig(tmp_path: Path) -> AsyncIterator[Rig]:
     server = PtyServer(emulator, link_path=tmp_path / "ttyFARMBOT")
     await server.start()
     parameters = {**P.GENESIS_ENCODERS, **firmware_parameters(fast_config())}
+    safe_pins, safe_servos = safe_outputs(fast_config())
     link = FarmbotLink(LinkConfig(
         f"serial://{server.path}", parameters=parameters, home_at_start=("z", "y", "x"),
+        safe_pins=safe_pins, safe_servos=safe_servos,
         time_scale=TIME_SCALE, first_line_timeout_s=0.3, command_timeout_s=0.5,
         move_margin_s=1.0, reconnect_min_s=0.05, reconnect_max_s=0.2,
     ))

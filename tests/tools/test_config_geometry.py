@@ -17,7 +17,7 @@ from drivers.tools.geometry import (
     servo_angle_for_cut,
     shears_cut_angle_deg,
 )
-from drivers.tools.toolkit import firmware_parameters, short_path
+from drivers.tools.toolkit import firmware_parameters, safe_outputs, short_path
 
 
 def test_defaults_are_the_papers_garden_and_round_trip() -> None:
@@ -55,15 +55,35 @@ def test_bad_configuration_names_what_is_wrong(data: dict, message: str) -> None
         ToolsConfig.model_validate(data)
 
 
-def test_pin_guard_parameters_for_a_firmware_valve_only() -> None:
-    # the guard counts whole seconds (it closes between T - 1 and T s): T = ceil(max) + 1
-    assert firmware_parameters(ToolsConfig()) == {201: 8, 202: 11, 203: 1}
+def test_pin_guards_for_the_valve_and_the_motor_on_firmware_pins() -> None:
+    # the guard counts whole seconds (it turns off between T - 1 and T s): T = ceil(max) + 1
+    assert firmware_parameters(ToolsConfig()) == {201: 8, 202: 11, 203: 1,
+                                                  205: 48, 206: 61, 207: 1}
     rounded = ToolsConfig.model_validate(
-        {"nozzle": {"valve_max_open_s": 7.9, "pin_guard": 2,
-                    "valve": {"kind": "firmware", "pin": 9, "active_high": False}}})
-    assert firmware_parameters(rounded) == {205: 9, 206: 9, 207: 0}  # no dose cut short
-    gpio = ToolsConfig.model_validate({"nozzle": {"valve": {"kind": "gpio", "pin": 17}}})
+        {"nozzle": {"valve_max_open_s": 7.9, "pin_guard": 3,
+                    "valve": {"kind": "firmware", "pin": 9, "active_high": False}},
+         "rotary": {"motor_max_on_s": 20.5, "motor_pin_guard": 5}})
+    assert firmware_parameters(rounded) == {211: 9, 212: 9, 213: 0,  # no dose cut short
+                                            221: 48, 222: 22, 223: 1}
+    gpio = ToolsConfig.model_validate({"nozzle": {"valve": {"kind": "gpio", "pin": 17}},
+                                       "rotary": {"motor": {"kind": "gpio", "pin": 27}}})
     assert firmware_parameters(gpio) == {}
+
+
+def test_the_valve_and_the_motor_need_their_own_pin_guard() -> None:
+    with pytest.raises(ValidationError, match="each output needs its own pin guard"):
+        ToolsConfig.model_validate({"rotary": {"motor_pin_guard": 1}})
+
+
+def test_safe_outputs_are_every_firmware_output_in_its_safe_state() -> None:
+    pins, servos = safe_outputs(ToolsConfig())
+    assert pins == {48: 0, 8: 0}  # motor off, valve closed
+    assert servos == {5: 90, 6: 0, 11: 90}  # closer stopped, shears stowed
+    low = ToolsConfig.model_validate(
+        {"rotary": {"motor": {"kind": "firmware", "pin": 48, "active_high": False}},
+         "shears": {"tilt": {"kind": "gpio", "pin": 12}}})
+    pins, servos = safe_outputs(low)
+    assert pins[48] == 1 and 6 not in servos  # an active-low relay is off at 1
 
 
 @pytest.mark.parametrize(

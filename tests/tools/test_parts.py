@@ -4,6 +4,7 @@ valve's limit timer, and firmware parts over the emulator."""
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 
 import pytest
 from gpiozero import Device
@@ -15,6 +16,7 @@ from drivers.tools.config import (
     GpioServo,
     Mcp3008Input,
     NozzleConfig,
+    RotaryConfig,
     ShearsConfig,
 )
 from drivers.tools.depth import DepthCalibration, DepthSensor
@@ -26,9 +28,9 @@ from drivers.tools.outputs import (
     build_switch,
     make_pin_factory,
 )
-from drivers.tools.parts import Nozzle, Shears
+from drivers.tools.parts import Nozzle, RotaryPruner, Shears
 
-from .conftest import Rig, untagged
+from .conftest import Rig, fast_config, untagged
 
 PAIRS = [(688, 10.0), (368, 20.0), (285, 30.0), (240, 40.0), (199, 50.0)]
 
@@ -193,6 +195,40 @@ async def test_gpio_valve_is_closed_by_its_timer_when_nobody_closes_it(
     valve.close()
 
 
+async def test_gpio_motor_is_turned_off_by_its_timer_when_nobody_does(
+    mock_factory: MockFactory,
+) -> None:
+    motor = build_switch("motor", GpioOutput(pin=17), gantry=None, pin_factory=mock_factory)
+    rotary = RotaryPruner(motor, RotaryConfig(motor=GpioOutput(pin=17), motor_max_on_s=1.0))
+    await rotary.spin(True)  # the controller "hangs" from here
+    for _ in range(500):
+        if not mock_factory.pin(17).state:
+            break
+        await asyncio.sleep(0.01)
+    assert _states(mock_factory, 17) == [0.0, 1.0, 0.0]
+    assert rotary.limit is not None and rotary.limit.trips == 1
+    await rotary.spin(True)
+    await rotary.spin(False)  # off in time: the timer is disarmed
+    await asyncio.sleep(1.2)
+    assert rotary.limit.trips == 1
+    motor.close()
+
+
+async def test_firmware_motor_is_turned_off_by_the_pin_guard(rig: Rig) -> None:
+    tools = await rig.toolkit(fast_config(rotary={"motor_max_on_s": 2.0}), mounted=None)
+    assert rig.link.parameters[205] == 48  # the motor's guard, uploaded with the link's
+    await tools.rotary.spin(True)  # and then this host dies
+    await asyncio.wait_for(_until(lambda: rig.pin_values(48)[-1] == (0, "pin_guard")), 10)
+    on = next(w for w in reversed(rig.writes) if w.pin == 48 and w.value == 1)
+    off = rig.writes[-1] if rig.writes[-1].pin == 48 else None
+    assert off is not None and off.firmware_time_s - on.firmware_time_s >= 2.0
+
+
+async def _until(predicate: Callable[[], bool]) -> None:
+    while not predicate():
+        await asyncio.sleep(0.005)
+
+
 def test_pin_factory_by_name_or_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     assert type(make_pin_factory("mock")).__name__ == "MockFactory"
     monkeypatch.setenv("GPIOZERO_PIN_FACTORY", "mock")
@@ -227,3 +263,20 @@ async def test_firmware_parts_send_f41_f61_f42(rig: Rig) -> None:
     assert rig.pin_values(48) == [(0, "command"), (1, "command")]
     assert rig.servo_angles(5) == [45, 90]
     assert untagged(["F61 P6 V90 Q7"]) == ["F61 P6 V90"]
+
+
+async def test_a_lost_link_mid_cut_leaves_the_motor_off_once_it_is_back(rig: Rig) -> None:
+    from drivers.farmbot.link import LinkState
+
+    tools = await rig.toolkit(mounted=None)
+    await tools.rotary.spin(True)
+    rig.server.unplug()  # the USB cable, mid-cut: the board keeps the motor running
+    await asyncio.wait_for(_until(lambda: rig.link.state is LinkState.CONNECTING), 10)
+    mark = rig.mark()
+    await rig.server.replug()
+    await rig.link.wait_ready(timeout_s=10)
+    sent = rig.sent_since(mark)
+    motion = next(n for n, line in enumerate(sent) if line.startswith(("G00", "F1")))
+    assert sent.index("F41 P48 V0 M0") < motion  # off before the link homes again
+    assert rig.pin_values(48)[-1] == (0, "command")
+    assert not tools.rotary.running
