@@ -5,6 +5,11 @@
     polyprune check-config FILE                  exit 0 when valid, else the errors, exit 2
     polyprune journal list (--config FILE | --db FILE) [--table T] [--day N]
     polyprune journal export (--config FILE | --db FILE) --table T --format csv|json [-o OUT]
+    polyprune journal new-cycle --config FILE    a damaged or empty journal moved aside
+
+`run` and `check-config` refuse a damaged journal, and an empty one where the data folder
+shows an existing garden (archived images): restore it from a backup, or start a new cycle
+on purpose with `journal new-cycle` (the journal is renamed, never deleted).
 
 `--sim-start` / `--sim-rate` run the service on a simulated clock (from that time, R
 simulated seconds per real second); `--sim-auto` makes it jump from task to task (the
@@ -17,12 +22,14 @@ import argparse
 import asyncio
 import datetime as dt
 import json
+import sqlite3
 import sys
 from pathlib import Path
 
 from edge.app.clock import SimClock
 from edge.app.config import load_config
 from edge.app.journal import TABLES, Journal
+from edge.app.journal_check import inspect_journal, start_new_cycle, what_to_do
 from edge.errors import UserError
 
 
@@ -90,6 +97,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             p.add_argument("--format", choices=("csv", "json"), default="csv")
             p.add_argument("-o", "--output", type=Path, help="file (default: stdout)")
         p.set_defaults(func=_journal)
+    fresh = sub.add_parser(
+        "new-cycle", help="move a damaged or empty journal aside, start an empty one",
+        description="With the service stopped: rename the journal (and its -wal / -shm) "
+                    "to <name>.damaged-<UTC time>, nothing deleted, and start an empty "
+                    "journal that `run` accepts beside the images of an existing garden. "
+                    "The days already done are then unknown to the service: today's tasks "
+                    "run again. A sound journal with rows is left alone.")
+    fresh.add_argument("--config", type=Path, required=True, help="the TOML configuration")
+    fresh.set_defaults(func=_new_cycle)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -109,10 +125,12 @@ def _run(args: argparse.Namespace) -> int:
         async def main() -> int:
             clock = SimClock(start, 0.0, auto_advance=True) if args.sim_auto else \
                 SimClock(start, args.sim_rate)
-            return await run_service(config, clock=clock, base_dir=args.config.parent)
+            return await run_service(config, clock=clock, base_dir=args.config.parent,
+                                     config_file=args.config)
 
         return asyncio.run(main())
-    return asyncio.run(run_service(config, base_dir=args.config.parent))
+    return asyncio.run(run_service(config, base_dir=args.config.parent,
+                                   config_file=args.config))
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -152,7 +170,7 @@ def _check(args: argparse.Namespace) -> int:
     from edge.app.preflight import preflight
 
     config = load_config(args.file)
-    problems, notes = preflight(config, args.file.parent)
+    problems, notes = preflight(config, args.file.parent, args.file)
     if problems:
         raise UserError("\n".join(f"{args.file}: {problem}" for problem in problems))
     for note in notes:
@@ -169,6 +187,18 @@ def _journal(args: argparse.Namespace) -> int:
     path = args.db if args.db is not None else load_config(args.config).journal_path
     if not path.is_file():
         raise UserError(f"no journal at {path}")
+    health = inspect_journal(path)
+    if health.state == "damaged":  # opening it for writing could drop what SQLite skips
+        way_out = what_to_do(args.config) if args.config is not None else \
+            "nothing was read or changed"
+        raise UserError(f"{path} is damaged ({health.reason}): {way_out}")
+    try:
+        return _list_or_export(args, path)
+    except sqlite3.DatabaseError as exc:
+        raise UserError(f"{path}: {exc}") from None
+
+
+def _list_or_export(args: argparse.Namespace, path: Path) -> int:
     with Journal(path) as journal:
         if args.journal_command == "list":
             if args.table is None:
@@ -183,4 +213,20 @@ def _journal(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
     else:
         args.output.write_text(text)
+    return 0
+
+
+def _new_cycle(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    done = start_new_cycle(config)
+    path = config.journal_path
+    if not done.started:
+        print(f"{path}: `run` takes this journal as it is (empty, and nothing in the data "
+              "folder shows an earlier garden, or started on purpose already): nothing moved")
+        return 0
+    if done.aside is not None:
+        print(f"moved the journal aside (nothing deleted): {done.aside}")
+    print(f"started an empty journal {path}, marked as a new cycle on purpose: `run` will "
+          f"take it (garden.cycle is {config.garden.cycle}; raise it in {args.config} if the "
+          "bed was sown again)")
     return 0

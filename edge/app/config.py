@@ -473,6 +473,9 @@ def load_config(path: str | Path, env: Mapping[str, str] | None = None) -> AppCo
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise UserError(f"cannot read config file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: not a TOML text file (byte 0x{exc.object[exc.start]:02x} "
+                        f"at offset {exc.start} is not UTF-8)") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import datetime as dt
 import logging
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -137,11 +138,15 @@ async def run_demo(options: DemoOptions,
                    progress: Callable[[list[HalfRun]], None] | None = None) -> DemoRun:
     """Run both halves to the end of day `options.days`; the stopped runs."""
     options.out.mkdir(parents=True, exist_ok=True)
-    for name, _, _ in HALVES:
-        journal = options.out / name / "journal.sqlite"
+    for name, half, policy in HALVES:
+        # a fresh cycle each run: the twin's journal and its archived renders go together
+        # (an empty journal beside an earlier run's images is refused as a lost journal)
+        config = half_config(options, name, half, policy)
+        journal = config.journal_path
         for stale in (journal, journal.with_suffix(".sqlite-wal"),
                       journal.with_suffix(".sqlite-shm")):
-            stale.unlink(missing_ok=True)  # a fresh cycle each run
+            stale.unlink(missing_ok=True)
+        shutil.rmtree(config.data_path(config.camera.archive_dir), ignore_errors=True)
     started = time.perf_counter()
     runs: list[HalfRun] = []
     try:

@@ -142,6 +142,16 @@ class Journal:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def meta(self, key: str) -> str | None:
+        """The journal's own record `key` (e.g. `schema`), None if never set."""
+        rows = self._query("SELECT value FROM meta WHERE key=?", (key,))
+        return rows[0]["value"] if rows else None
+
+    def set_meta(self, key: str, value: str) -> None:
+        """Set the journal's own record `key` (`new_cycle`: started on purpose, when)."""
+        with self._tx() as db:
+            db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
+
     class _Tx:
         def __init__(self, journal: Journal) -> None:
             self.journal = journal

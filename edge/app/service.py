@@ -1,11 +1,15 @@
 """`polyprune run`: the garden service, from a configuration to a running GardenApp.
 
-Start-up order: journal, models, camera, hardware (link up, homed, tools prepared), the app
-(MQTT, missed days recorded, idle), then `READY=1` to systemd. The loop's health task sends
-`WATCHDOG=1` while the loop and the worker are healthy. SIGTERM / SIGINT stop it safely:
-`STOPPING=1`, the action cancelled (tools made safe), blades off, water off, tools stowed,
-`offline` published, the journal closed; the exit status is 0. A failure to bring the
-hardware up exits 1 (systemd restarts the service: `Restart=on-failure`).
+Start-up order: the checks that need nothing opened (`preflight.startup_problems`: data
+folder, journal, TLS files, cameras, the FarmBot's port), journal, models, camera, hardware
+(link up, homed, tools prepared), the app (MQTT, missed days recorded, idle), then `READY=1`
+to systemd. The loop's health task sends `WATCHDOG=1` while the loop and the worker are
+healthy. SIGTERM / SIGINT stop it safely: `STOPPING=1`, the action cancelled (tools made
+safe), blades off, water off, tools stowed, `offline` published, the journal closed; the
+exit status is 0. What the checks refuse (a damaged journal, a data folder that cannot be
+written, a missing port, ...) raises UserError before any hardware is opened: one line
+each, exit 2, which systemd does not restart (`RestartPreventExitStatus=2`). A failure to
+bring the hardware up exits 1 (systemd restarts the service: `Restart=on-failure`).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import logging
 import os
 import signal
 import socket
+import sqlite3
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -29,7 +34,8 @@ from edge.app.config import AppConfig
 from edge.app.estimator import EstimationError, TrackingEstimator
 from edge.app.hardware import Hardware
 from edge.app.journal import Journal
-from edge.app.preflight import model_path, resolve_placement
+from edge.app.journal_check import what_to_do
+from edge.app.preflight import model_path, resolve_placement, startup_problems
 from edge.app.schedule import GardenSchedule
 from edge.errors import UserError
 from edge.garden.types import ParameterSet, load_parameter_set
@@ -60,20 +66,39 @@ def sd_notify(text: str, environ: Mapping[str, str] | None = None) -> bool:
     return True
 
 
+def open_journal(config: AppConfig, config_file: Path | None = None) -> Journal:
+    """The data folder (created if need be) and the journal, opened for writing; UserError
+    naming the key when either cannot be (startup_problems has looked at them already)."""
+    try:
+        config.service.data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"service.data_dir: {config.service.data_dir} cannot be created "
+                        f"({exc.strerror or exc})") from None
+    try:
+        return Journal(config.journal_path)
+    except (sqlite3.DatabaseError, OSError) as exc:
+        raise UserError(f"service.journal: {config.journal_path} cannot be opened ({exc}): "
+                        f"{what_to_do(config_file)}") from None
+
+
 async def build_app(config: AppConfig, *, clock: Clock | None = None,
                     base_dir: Path | None = None, link_overrides: Mapping[str, Any] | None = None,
-                    pin_factory: Any = None) -> GardenApp:
+                    pin_factory: Any = None, config_file: Path | None = None) -> GardenApp:
     """Everything the configuration names, started; the app not yet started.
 
+    First the checks that open nothing (UserError, one line per problem, before any camera
+    or hardware is opened); `config_file` is named in what to do about a refused journal.
     This is where the hardware is chosen: a FarmBot (or the firmware emulator), or, on a
     machine not commissioned, machinery that opens nothing; and, only when the camera is
     the twin's, the simulated garden (`edge.app.twin`, the one import of drivers.sim).
     """
     clock = clock or WallClock()
-    config.service.data_dir.mkdir(parents=True, exist_ok=True)
+    problems = startup_problems(config, config_file)
+    if problems:
+        raise UserError("\n".join(problems))
     placement = resolve_placement(config, base_dir)
     params: ParameterSet = load_parameter_set(config.garden.parameters)
-    journal = Journal(config.journal_path)
+    journal = open_journal(config, config_file)
     hardware: Hardware | None = None
     missing = missing_measurements(config)
     schedule = GardenSchedule(config.garden, config.schedule)
@@ -140,8 +165,10 @@ async def build_app(config: AppConfig, *, clock: Clock | None = None,
 
 async def run_service(config: AppConfig, *, clock: Clock | None = None,
                       base_dir: Path | None = None,
-                      link_overrides: Mapping[str, Any] | None = None) -> int:
-    """Run until SIGTERM / SIGINT; the exit status."""
+                      link_overrides: Mapping[str, Any] | None = None,
+                      config_file: Path | None = None) -> int:
+    """Run until SIGTERM / SIGINT; the exit status (UserError for a configuration the
+    start-up checks refuse)."""
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -149,8 +176,9 @@ async def run_service(config: AppConfig, *, clock: Clock | None = None,
     try:
         try:
             app = await build_app(config, clock=clock, base_dir=base_dir,
-                                  link_overrides=link_overrides)
-        except UserError:
+                                  link_overrides=link_overrides, config_file=config_file)
+        except UserError as exc:
+            sd_notify(f"STATUS=refused to start: {str(exc).splitlines()[0]}")
             raise
         except Exception as exc:
             log.critical("the hardware did not come up: %s", exc, exc_info=True)
