@@ -124,6 +124,7 @@ BANNER_FIRST = "Serial connection started"
 BANNER_LAST = "ARDUINO STARTUP COMPLETE"
 ESTOP_ALLOWED = frozenset({"F09", "F20", "F21", "F22", "F81", "F82", "F83"})
 Q_FIRST, Q_LAST = 1, 999
+LINK_ESTOP_CAUSES = frozenset({"gave up", "echo mismatch"})  # e-stops the link made itself
 MAX_LINE_BYTES = 1024  # longer input without a line end is noise, not firmware output
 
 
@@ -304,6 +305,7 @@ class FarmbotLink:
         self._trouble: asyncio.Future[str] | None = None
         self._estop_latched = False
         self._estop_confirmed = False  # R87 seen since the e-stop was asked for
+        self._estop_cause: str | None = None
         self._estop_generation = 0
         self._estop_task: asyncio.Task[None] | None = None
         self._dead_session: int | None = None  # unresponsive: no command on this port
@@ -351,6 +353,12 @@ class FarmbotLink:
     def max_pulse_ms(self) -> int:
         """The longest `pulse_pin` (firmware ms): 50 ms of real time, so on a board 50."""
         return int(MAX_DEAF_S * 1000 * self.config.time_scale)
+
+    @property
+    def estop_cause(self) -> str | None:
+        """Why the e-stop is latched: "requested", the link's own ("gave up", "echo
+        mismatch"), "firmware" (reported, not asked for); None when not latched."""
+        return self._estop_cause if self._estop_latched else None
 
     @property
     def estop_confirmed(self) -> bool:
@@ -430,7 +438,7 @@ class FarmbotLink:
 
     # -- out of band -------------------------------------------------------------------------
 
-    def emergency_stop(self) -> None:
+    def emergency_stop(self, cause: str = "requested") -> None:
         """Write `E` now, ahead of anything queued, whatever the state.
 
         The firmware acts on `E` at once when idle or stepping, but loses it during any
@@ -440,9 +448,16 @@ class FarmbotLink:
         a reconnect or reset) until unlock(). Raises LinkLost when no port is open: the `E`
         could not be delivered now. Call it in the link's event loop; from another thread,
         through `loop.call_soon_threadsafe(link.emergency_stop)`.
+
+        `cause` is kept in `estop_cause`: "requested" (a caller's, the default), or the
+        link's own ("gave up" on a command, "echo mismatch" of a move); a requested e-stop
+        is never downgraded to the link's own.
         """
         if not self._estop_latched:
             self._estop_confirmed = False
+            self._estop_cause = cause
+        elif cause == "requested":
+            self._estop_cause = cause
         self._estop_latched = True
         self._estop_generation += 1
         if self._state == LinkState.READY:
@@ -522,6 +537,7 @@ class FarmbotLink:
             raise EmergencyStopped("an e-stop came while unlocking: still e-stopped", code=1)
         self._estop_latched = False
         self._estop_confirmed = False
+        self._estop_cause = None
         if self._state == LinkState.ESTOPPED:
             self._set_state(LinkState.READY)
         log.info("e-stop cleared")
@@ -864,18 +880,31 @@ class FarmbotLink:
         of a stop came within `stop_timeout_s`."""
         log.error("%s: stopping the firmware (E, @) before giving up", why)
         with contextlib.suppress(LinkLost):
-            self.emergency_stop()
+            self.emergency_stop(cause="gave up")
         if tx.code in MOTION_CODES:
             self._write_raw(b"@")
-        stopped = await self._await_stop(tx)
-        if stopped:
+        # the verdict is reached even when the caller is cancelled meanwhile (an e-stop
+        # cancels the action): a firmware that does not answer must not be used again
+        waiting = asyncio.ensure_future(self._await_stop(tx))
+        cancelled = False
+        while not waiting.done():
+            try:
+                await asyncio.shield(waiting)
+            except asyncio.CancelledError:
+                cancelled = True
+        if waiting.result():
             # a stray '@' would start the next line: a lone LF ends it harmlessly
             self._write_raw(b"\n")
-            return GaveUp(f"{why}: the firmware was stopped and is e-stopped (unlock to go "
-                          f"on)", command=tx.line, stopped=True)
-        log.critical("%s: the firmware showed no sign of stopping within %.1f s", why,
-                     self.config.stop_timeout_s)
-        return self._unresponsive(tx.line)
+            verdict: FarmbotError = GaveUp(
+                f"{why}: the firmware was stopped and is e-stopped (unlock to go on)",
+                command=tx.line, stopped=True)
+        else:
+            log.critical("%s: the firmware showed no sign of stopping within %.1f s", why,
+                         self.config.stop_timeout_s)
+            verdict = self._unresponsive(tx.line)
+        if cancelled:
+            raise asyncio.CancelledError
+        return verdict
 
     async def _await_stop(self, tx: _Transaction) -> bool:
         """Wait up to `stop_timeout_s` for a sign that the firmware stopped: `tx` ended, or
@@ -1098,7 +1127,7 @@ class FarmbotLink:
         if motion:
             log.error("%s: emergency stop", message)
             with contextlib.suppress(LinkLost):
-                self.emergency_stop()
+                self.emergency_stop(cause="echo mismatch")
             message += " (e-stopped)"
         else:
             log.error(message)
@@ -1152,6 +1181,7 @@ class FarmbotLink:
         if not self._estop_latched:
             log.warning("the firmware reports an emergency stop")
             self._estop_generation += 1
+            self._estop_cause = "firmware"
         self._estop_latched = True
         self._estop_confirmed = True
         if self._state == LinkState.READY:

@@ -154,8 +154,11 @@ class RotaryPruner:
             self.limit.arm()
         try:
             await self.motor.set(True)
-        except BaseException:
-            await self.make_safe()
+        except BaseException as exc:
+            try:  # the failure to raise is `exc`, whatever making safe meets (an e-stop)
+                await self.make_safe()
+            except Exception as safe_exc:
+                log.error("motor off after %r failed: %s", exc, safe_exc)
             raise
 
     async def make_safe(self) -> None:
@@ -286,8 +289,11 @@ class Nozzle:
             self.limit.arm()
         try:
             await self.valve.set(True)
-        except BaseException:
-            await self.close()
+        except BaseException as exc:
+            try:  # the failure to raise is `exc`, whatever closing meets (an e-stop)
+                await self.close()
+            except Exception as close_exc:
+                log.error("closing the valve after %r failed: %s", exc, close_exc)
             raise
 
     async def close(self) -> None:

@@ -112,6 +112,8 @@ class GardenApp:
         self.transitioned = asyncio.Event()
         self._tasks: list[asyncio.Task[Any]] = []
         self._stuck_reported = False
+        self._link_fault: str | None = None  # why, while in a fault the link caused
+        self._clearing: asyncio.Future[None] | None = None
         self.healthy = True
         self.stopped = asyncio.Event()
         self.machine.listen(self._on_transition)
@@ -208,6 +210,10 @@ class GardenApp:
         """What an operator must do before the garden can go on, None when nothing."""
         if self.machine.state == AppState.NOT_COMMISSIONED:
             return "commission the machine: measure what missing_measurements lists"
+        if self.machine.state == AppState.FAULT:
+            return (f"{self._link_fault or 'fault'}: the service clears it itself when the "
+                    "link is healthy again; if it does not, check the USB cable and the "
+                    "board's power, then send cmd/unlock")
         if tool == "?":
             return ('a tool is on the UTM but which one is unknown: name it with cmd/tool '
                     '{"mounted": NAME}, or take it off and send {"mounted": null}')
@@ -231,14 +237,43 @@ class GardenApp:
         self._publish_state()
 
     def _on_link_state(self, state: str) -> None:
-        if state == "e-stopped" and self.machine.state not in (AppState.ESTOPPED,
-                                                               AppState.STOPPING):
+        in_link_fault = self.machine.state == AppState.FAULT and self._link_fault is not None
+        if state in ("ready", "e-stopped") and in_link_fault:
+            if self._clearing is None or self._clearing.done():
+                self._clearing = asyncio.ensure_future(self._clear_link_fault())
+        elif state == "e-stopped" and self.machine.state not in (AppState.ESTOPPED,
+                                                                 AppState.STOPPING):
             self._enter_estop("the firmware reported an e-stop")
         elif state == "fault" and self.machine.state not in (AppState.FAULT, AppState.STOPPING):
+            # blades and water off; the e-stop is the app's own, cleared with the fault
             self.machinery.emergency_stop()
             self._cancel_action()
-            self.machine.to(AppState.FAULT, "the FarmBot link failed")
-            self.report.error("farmbot", "the link is in fault: check the cable and the board")
+            self._link_fault = "the FarmBot link failed (the firmware stopped answering)"
+            self.machine.to(AppState.FAULT, self._link_fault)
+            self.report.error("farmbot", "the link is in fault: it reconnects by itself; "
+                              "check the cable and the board if it does not")
+
+    async def _clear_link_fault(self, attempts: int = 5, settle_s: float = 1.0) -> None:
+        """The link is back after a link fault: unlock the app's own e-stop (F09, home),
+        idle again. A board that hung may still act on the `E`s it buffered meanwhile, so
+        up to `attempts` tries, `settle_s` apart; then the fault stays, saying what failed."""
+        for attempt in range(1, attempts + 1):
+            try:
+                await self.machinery.unlock()
+            except Exception as exc:
+                self._link_fault = (f"the FarmBot link came back, but clearing the fault "
+                                    f"failed ({attempt} of {attempts} tries): {exc}")
+                log.warning("%s", self._link_fault)
+                if attempt == attempts or self.machine.state != AppState.FAULT:
+                    self.report.error("farmbot", self._link_fault)
+                    self._publish_state()
+                    return
+                await asyncio.sleep(settle_s)
+                continue
+            break
+        if self.machine.state == AppState.FAULT and self._link_fault is not None:
+            self._link_fault = None
+            self.machine.to(AppState.IDLE, "the FarmBot link is healthy again: fault cleared")
 
     # -- commands --------------------------------------------------------------------------
 
@@ -327,6 +362,7 @@ class GardenApp:
 
     def estop(self, reason: str) -> None:
         """E-stop now (the driver's `E`, GPIO safe), from any state; cancel the action."""
+        self._link_fault = None  # an operator's e-stop is cleared only by an operator
         self.machinery.emergency_stop()
         self._enter_estop(reason)
 
@@ -343,6 +379,7 @@ class GardenApp:
     async def unlock(self) -> dict[str, Any]:
         """Clear the e-stop (F09) or a fault; idle again."""
         await self.machinery.unlock()
+        self._link_fault = None
         self.machine.to(AppState.IDLE, "unlock command")
         return {"ok": True}
 

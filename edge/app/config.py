@@ -205,6 +205,10 @@ class HardwareConfig(_Model):
     home_at_start: bool = True
     homing_timeout_s: float = Field(300.0, gt=0, le=3600,
                                     description="the longest one axis may take to home, s")
+    link_wait_s: float = Field(180.0, gt=0, le=3600,
+                               description="how long an action waits for the link to be "
+                                           "ready and homed again (a USB blip, a board "
+                                           "reset) before it fails, s")
     firmware: FirmwareConfig = FirmwareConfig()
     canopy_cm: float = Field(30.0, gt=0, le=200,
                              description="emulator: what the depth sensor sees, cm")

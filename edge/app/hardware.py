@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.farmbot.emulator import EmulatorOptions, FirmwareEmulator, Geometry
 from drivers.farmbot.gantry import Gantry, GantryLimits
-from drivers.farmbot.link import FarmbotLink, LinkConfig
+from drivers.farmbot.link import LINK_ESTOP_CAUSES, FarmbotLink, LinkConfig, LinkState
 from drivers.farmbot.pty_server import PtyServer
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
@@ -112,6 +113,7 @@ class Hardware:
         self.gantry: Gantry | None = None
         self.tools: ToolKit | None = None
         self._unwire: list[Callable[[], None]] = []
+        self._link_dir: tempfile.TemporaryDirectory[str] | None = None
         self._closed = False
 
     @property
@@ -120,10 +122,17 @@ class Hardware:
         return self.config.hardware.farmbot == "emulator"
 
     async def start(self, link_path: Path | None = None) -> None:
-        """Open the link (the emulator first when configured), home, prepare the tools."""
+        """Open the link (the emulator first when configured), home, prepare the tools.
+
+        The emulator's pty gets a stable path (`link_path`, default a private temporary
+        folder's `ttyFARMBOT`), as a board has its /dev/serial/by-id link: a replug makes a
+        new pty behind the same path."""
         hw = self.config.hardware
         port = hw.farmbot
         if self.emulated:
+            if link_path is None:
+                self._link_dir = tempfile.TemporaryDirectory(prefix="polyprune-farmbot-")
+                link_path = Path(self._link_dir.name) / "ttyFARMBOT"
             # the emulated machine is as long as the configured gantry travel
             geometry = Geometry(x_length_mm=hw.x_max_mm, y_length_mm=hw.y_max_mm,
                                 z_length_mm=max(600.0, 100.0 - hw.z_soil_mm))
@@ -171,15 +180,38 @@ class Hardware:
             raise RuntimeError("the hardware is not started")
         return self.tools
 
+    async def ready(self) -> ToolKit:
+        """The tools, once the link is ready and the position known: waits (at most
+        `hardware.link_wait_s`) through a USB blip or a board reset, whose re-homing the
+        link does itself, and homes when that homing failed. LinkLost naming the link's
+        state when it is not ready in time; while e-stopped it returns at once (the
+        sequences then refuse)."""
+        tools = self._need()
+        assert self.link is not None and self.gantry is not None
+        await self.link.wait_ready(self.config.hardware.link_wait_s)
+        if self.link.estop_cause in LINK_ESTOP_CAUSES:
+            # the link stopped the firmware itself (a lost reply it gave up on, a move's
+            # echo that differed): the sequence that met it made itself safe; go on
+            log.warning("the link e-stopped the firmware itself (%s): unlocking",
+                        self.link.estop_cause)
+            await self.gantry.unlock()
+        if (not self.link.estop_latched and not self.gantry.position_known
+                and self.config.hardware.home_at_start):
+            log.warning("the position is not known after the link came back: homing")
+            await self.gantry.home("zyx")
+        return tools
+
     async def prune(self, plant_center_cm: Sequence[float], point_cm: Sequence[float],
                     tool: str, *, half: str) -> PruneRecord:
-        """One cut with ToolKit.prune."""
-        return await self._need().prune(plant_center_cm, point_cm, tool, half=half)
+        """One cut with ToolKit.prune, once the link is ready."""
+        tools = await self.ready()
+        return await tools.prune(plant_center_cm, point_cm, tool, half=half)
 
     async def irrigate(self, plants: Mapping[str, Sequence[float]], dose_ml: float, *,
                        half: str) -> IrrigationRecord:
-        """Water with ToolKit.irrigate."""
-        return await self._need().irrigate(plants, dose_ml, half=half)
+        """Water with ToolKit.irrigate, once the link is ready."""
+        tools = await self.ready()
+        return await tools.irrigate(plants, dose_ml, half=half)
 
     def emergency_stop(self) -> None:
         """`E` to the firmware now and every GPIO part safe (ToolKit.emergency_stop)."""
@@ -191,7 +223,7 @@ class Hardware:
 
     async def travel_over(self, point_cm: Sequence[float], *, half: str) -> None:
         """Tool-safe travel (tool raised, shears stowed) with the head over `point_cm`."""
-        tools = self._need()
+        tools = await self.ready()
         x_mm, y_mm = tools.transform(half).to_gantry_mm(point_cm)
         await tools.motion.travel_xy(x_mm, y_mm)
 
@@ -211,8 +243,10 @@ class Hardware:
                 self.link.abort()
 
     async def unlock(self) -> None:
-        """F09; home again when the position was lost meanwhile."""
-        assert self.gantry is not None
+        """F09 once the link is up again (at most `hardware.link_wait_s`); home again when
+        the position was lost meanwhile."""
+        assert self.gantry is not None and self.link is not None
+        await self.link.wait_ready(self.config.hardware.link_wait_s)
         await self.gantry.unlock()
         if not self.gantry.position_known and self.config.hardware.home_at_start:
             await self.gantry.home("zyx")
@@ -228,13 +262,23 @@ class Hardware:
         return self.tools.tool_on_mount if self.tools is not None else None
 
     async def name_tool(self, name: str | None) -> str | None:
-        """ToolKit.name_tool."""
-        return await self._need().name_tool(name)
+        """ToolKit.name_tool, once the link is ready."""
+        return await (await self.ready()).name_tool(name)
 
     def on_link_state(self, listener: Callable[[str], None]) -> None:
-        """Forward link state changes (LinkState values) to `listener`."""
-        if self.link is not None:
-            self.link.add_state_listener(lambda state: listener(state.value))
+        """Forward link state changes (LinkState values) to `listener`; an e-stop the link
+        made itself (LINK_ESTOP_CAUSES) is "recovering": the next action clears it."""
+        link = self.link
+        if link is None:
+            return
+
+        def forward(state: LinkState) -> None:
+            if state == LinkState.ESTOPPED and link.estop_cause in LINK_ESTOP_CAUSES:
+                listener("recovering")
+            else:
+                listener(state.value)
+
+        link.add_state_listener(forward)
 
     async def close(self) -> None:
         """Tools safe and closed (blades off, water off, shears stowed), link and emulator
@@ -253,3 +297,5 @@ class Hardware:
             await self.link.close()
         if self.server is not None:
             await self.server.stop()
+        if self._link_dir is not None:
+            self._link_dir.cleanup()

@@ -72,6 +72,9 @@ async def test_homing_that_never_finds_home_is_stopped_at_the_configured_limit(
     assert info.value.stopped
     assert bench.emulator.estopped
     assert link.estop_latched and link.state is LinkState.ESTOPPED
+    assert link.estop_cause == "gave up"  # the link's own: the service clears it itself
+    link.emergency_stop()
+    assert link.estop_cause == "requested"  # an operator's e-stop is never the link's
     where = bench.emulator.physical_position_mm[0]
     await asyncio.sleep(0.1)
     assert bench.emulator.physical_position_mm[0] == where  # it does not move any more
