@@ -11,11 +11,17 @@ see `config.ToolSlot`):
 
 A failed verification raises ToolMountError (the gantry is left at the safe height) and
 the mounted tool becomes unknown until `identify()` or a successful (un)mount.
+
+`on_change(event, tool)`, when set, is awaited before a mount or an unmount moves
+("mounting", "unmounting") and when what is on the UTM is settled ("mounted",
+"unmounted", "identified", "named"; tool None for none): the service journals it, so
+that after a restart it knows which tool the verification pin sees.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Awaitable, Callable
 
 from drivers.farmbot.gantry import Gantry
 from drivers.farmbot.pins import PinMode
@@ -36,6 +42,11 @@ class ToolRack:
         self.slots = dict(slots)
         self.verification_pin = verification_pin
         self.mounted: str | None = UNKNOWN
+        self.on_change: Callable[[str, str | None], Awaitable[None]] | None = None
+
+    async def _tell(self, event: str, tool: str | None) -> None:
+        if self.on_change is not None:
+            await self.on_change(event, tool)
 
     @property
     def gantry(self) -> Gantry:
@@ -70,8 +81,10 @@ class ToolRack:
         present = await self.tool_present()
         if not present:
             self.mounted = None
+            await self._tell("identified", None)
         elif assumed is not None:
             self.mounted = assumed
+            await self._tell("identified", assumed)
         else:
             self.mounted = UNKNOWN
             raise ToolMountError(
@@ -95,6 +108,7 @@ class ToolRack:
                                  f"UTM, so it is not {name}")
         self.mounted = name
         log.info("the operator says the UTM holds %s", name or "nothing")
+        await self._tell("named", name)
         return name
 
     async def ensure(self, name: str | None) -> list[str]:
@@ -124,6 +138,7 @@ class ToolRack:
             raise ToolMountError(f"cannot mount {name}: the UTM already holds a tool "
                                  f"(pin {self.verification_pin} reads 0)")
         log.info("mounting %s from (%.0f, %.0f, %.0f) mm", name, slot.x_mm, slot.y_mm, slot.z_mm)
+        await self._tell("mounting", name)
         self.mounted = UNKNOWN
         await self.motion.travel_xy(slot.x_mm, slot.y_mm)
         await self.motion.move_z(slot.z_mm, slot.speed_pct)
@@ -131,12 +146,14 @@ class ToolRack:
         await self.motion.raise_to_safe()
         if not await self.tool_present():
             self.mounted = None
+            await self._tell("unmounted", name)
             raise ToolMountError(
                 f"mounting {name} failed: pin {self.verification_pin} reads 1 (no tool on the "
                 f"UTM) after docking at slot ({slot.x_mm:.0f}, {slot.y_mm:.0f}, "
                 f"{slot.z_mm:.0f}) mm: is the tool in its slot, and the slot position right?"
             )
         self.mounted = name
+        await self._tell("mounted", name)
 
     async def unmount(self) -> None:
         """Put the mounted tool back in its slot (see the module docstring)."""
@@ -147,6 +164,7 @@ class ToolRack:
             raise ToolMountError("cannot unmount: which tool is mounted is unknown")
         slot = self.slot(name)
         log.info("returning %s to (%.0f, %.0f, %.0f) mm", name, slot.x_mm, slot.y_mm, slot.z_mm)
+        await self._tell("unmounting", name)
         self.mounted = UNKNOWN
         await self.motion.travel_xy(slot.x_mm + slot.pull_out_dx_mm,
                                     slot.y_mm + slot.pull_out_dy_mm)
@@ -155,9 +173,11 @@ class ToolRack:
         await self.motion.raise_to_safe()
         if await self.tool_present():
             self.mounted = name
+            await self._tell("mounted", name)
             raise ToolMountError(
                 f"unmounting {name} failed: pin {self.verification_pin} still reads 0 (the tool "
                 f"is on the UTM) after docking at slot ({slot.x_mm:.0f}, {slot.y_mm:.0f}, "
                 f"{slot.z_mm:.0f}) mm"
             )
         self.mounted = None
+        await self._tell("unmounted", name)

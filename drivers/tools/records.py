@@ -7,13 +7,14 @@ of the sequence (monotonic clock); `started_at` is the wall-clock start (UTC, IS
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import contextvars
 import dataclasses
 import datetime
 import logging
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -23,6 +24,14 @@ Outcome = Literal["done", "failed", "cancelled", "estopped"]
 # commands (`polyprune hw ...`) print each step with it; the service sets none.
 STEP_OBSERVER: contextvars.ContextVar[Callable[[str, StepRecord], None] | None] = \
     contextvars.ContextVar("step_observer", default=None)
+
+# Who records the steps as they happen in this context, awaited: `hook(step, "start", None,
+# detail)` before the step's block runs (a failure stops the sequence before the step
+# acts) and `hook(step, "end", ok, detail)` after it. The service journals a cut's steps
+# with it, so a restart knows how far a cut got.
+StepHook = Callable[[str, str, bool | None, dict[str, Any]], Awaitable[None]]
+STEP_HOOK: contextvars.ContextVar[StepHook | None] = contextvars.ContextVar("step_hook",
+                                                                          default=None)
 
 
 class _JsonRecord:
@@ -126,8 +135,11 @@ class StepLog:
     @contextlib.asynccontextmanager
     async def step(self, name: str, **detail: Any) -> AsyncIterator[dict[str, Any]]:
         """Time the block as step `name`; the yielded dict takes details to record."""
-        start = self.elapsed_s()
+        hook = STEP_HOOK.get()
         self.current = name
+        if hook is not None:
+            await hook(name, "start", None, dict(detail))
+        start = self.elapsed_s()
         try:
             yield detail
         except BaseException as exc:
@@ -135,11 +147,22 @@ class StepLog:
                                  f"{type(exc).__name__}: {exc}"))
             self.logger.warning("%s: step %s failed after %.2f s: %s", self.what, name,
                                 self.elapsed_s() - start, exc)
+            await self._hook_end(hook, name, False, detail)
             raise
         self._add(StepRecord(name, start, self.elapsed_s() - start, True, detail))
+        await self._hook_end(hook, name, True, detail)
         self.current = None
         self.logger.info("%s: %s %s (%.2f s)", self.what, name, detail or "",
                          self.elapsed_s() - start)
+
+    async def _hook_end(self, hook: StepHook | None, name: str, ok: bool,
+                        detail: dict[str, Any]) -> None:
+        if hook is None:
+            return
+        try:  # shielded: a cancellation meanwhile still lets the record land
+            await asyncio.shield(hook(name, "end", ok, dict(detail)))
+        except Exception:
+            self.logger.exception("recording the end of step %s failed", name)
 
     def _add(self, step: StepRecord) -> None:
         self.steps.append(step)

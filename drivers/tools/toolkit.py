@@ -70,7 +70,14 @@ from drivers.tools.outputs import (
 )
 from drivers.tools.parts import Nozzle, RotaryPruner, Shears, tool_pin_guards
 from drivers.tools.rack import UNKNOWN, ToolRack
-from drivers.tools.records import IrrigationRecord, Outcome, PlantDose, PruneRecord, StepLog
+from drivers.tools.records import (
+    IrrigationRecord,
+    Outcome,
+    PartRecord,
+    PlantDose,
+    PruneRecord,
+    StepLog,
+)
 
 log = logging.getLogger(__name__)
 APPROACH_CLEARANCE_CM = 2.0
@@ -236,6 +243,24 @@ class ToolKit:
         verification pin (ToolMountError when it says otherwise), between sequences."""
         async with self._sequence:
             return await self.rack.name(name)
+
+    async def return_tool(self) -> PartRecord:
+        """Put the tool on the UTM back in its slot (nothing to do without one); the record.
+        EmergencyStopped while e-stopped; SequenceFailed (with the record) when a step
+        fails, or while which tool is on the UTM is unknown."""
+        async with self._sequence:
+            await self._start_sequence()
+            steps = StepLog(log, "return the tool")
+            tool = self.rack.mounted
+            try:
+                if tool is not None:
+                    async with steps.step("return tool", tool=tool):
+                        await self.rack.unmount()
+            except BaseException as exc:
+                await self._failed(steps, exc, f"returning {tool}", lambda o, e: PartRecord(
+                    "rack", steps.started_at, steps.elapsed_s(), o, tuple(steps.steps), e))
+            return PartRecord("rack", steps.started_at, steps.elapsed_s(), "done",
+                              tuple(steps.steps))
 
     async def make_safe(self) -> list[str]:
         """Motor off, valve closed, closer stopped, shears stowed; each tried. The failures."""

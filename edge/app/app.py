@@ -15,13 +15,16 @@ in their own thread (`JournalThread`).
 One action runs at a time (irrigating, sensing -> planning -> pruning). Every action has
 an idempotency key in the journal (`c<cycle>/d<day>/<plant>/<action>`), recorded `started`
 before the hardware moves and `done` / `failed` / `cancelled` when it ends, so that a
-restart runs neither a finished cut nor a finished dose again. A cut the service died
-during (`interrupted`) is cut again (cutting the same point twice removes nothing more); a
-dose it died during is not given again (the plant may have had it: over-watering is the
-worse error) and stays recorded as interrupted.
+restart runs neither a finished cut nor a finished dose again. A cut journals each step as
+it starts and ends: one the service died during (`interrupted`) is cut again only if the
+blade never reached the leaf, or the on-board camera shows the leaf still there; a dose it
+died during is not given again (the plant may have had it: over-watering is the worse
+error) and stays recorded as interrupted. The tool goes back to its rack at the end of
+each session and on stop; after a restart, the tool the journal last mounted is put back.
 
 Pause: the tool step in progress is aborted safely (the tool sequence's own recovery: motor
-off, valve closed, shears stowed, tool raised), and the session resumes at that plant.
+off, valve closed, shears stowed, tool raised), and the session resumes at that plant
+(a cut the pause stopped mid-way is judged as after a restart).
 E-stop: `E` is written at once (from the MQTT callback, before anything else), the action
 is cancelled, and only `unlock` leaves the e-stopped state.
 """
@@ -54,6 +57,7 @@ from edge.app.reporting import Reporter, Status
 from edge.app.schedule import GardenSchedule
 from edge.app.schedule_runner import ScheduleRunner
 from edge.app.sensing import SensingJob
+from edge.app.tool_keeper import ToolKeeper
 from edge.app.worker import Worker
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
@@ -99,6 +103,7 @@ class GardenApp:
         self._use_mqtt = mqtt and config.mqtt.enabled
         self.mqtt: MqttBridge | None = None
         self.operator = OperatorDesk(self)
+        self.tool_keeper = ToolKeeper(self)
         self.sensing = SensingJob(self, camera, estimator)
         self.irrigation = IrrigationJob(self)
         self.pruning = PruneSession(self, self.sensing, self.operator, prune_model=prune_model,
@@ -144,7 +149,11 @@ class GardenApp:
             self.machine.to(AppState.NOT_COMMISSIONED, "not commissioned")
             self.report.event("not commissioned", missing=self.machine.missing)
         else:
+            self.machinery.on_tool_change(self.tool_keeper.on_change)
+            mounted = await self.tool_keeper.restore()
             self.machine.to(AppState.IDLE, "hardware up")
+            if mounted not in (None, "?"):  # left there by the last run: back to the rack
+                self._begin(self.tool_keeper.put_back("a restart found it on the UTM"))
         self._tasks = [asyncio.create_task(self.schedule_runner.run(), name="scheduler"),
                        asyncio.create_task(self._health(), name="health")]
 
@@ -154,6 +163,7 @@ class GardenApp:
         if self.machine.state == AppState.STOPPING:
             await self.stopped.wait()
             return
+        was = self.machine.state
         self.machine.to(AppState.STOPPING, reason)
         for task in self._tasks:
             task.cancel()
@@ -164,6 +174,9 @@ class GardenApp:
         for task in self._tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+        if was not in (AppState.ESTOPPED, AppState.FAULT, AppState.NOT_COMMISSIONED,
+                       AppState.STARTING):
+            await self._return_tool_on_stop()
         try:
             await self.machinery.close()
         except Exception as exc:
@@ -176,6 +189,23 @@ class GardenApp:
             await asyncio.to_thread(self.mqtt.stop)
         await self.journal_thread.close()
         self.stopped.set()
+
+    async def _return_tool_on_stop(self) -> None:
+        """The tool on the UTM back to its rack before the hardware closes (at most
+        service.return_tool_s): the next start finds the mount empty."""
+        tool = self.machinery.tool_on_mount()
+        if tool in (None, "?"):
+            return
+        limit_s = self.config.service.return_tool_s
+        try:
+            await asyncio.wait_for(self.machinery.return_tool(), limit_s)
+            log.info("%s returned to its slot before stopping", tool)
+        except TimeoutError:
+            log.error("returning %s took longer than %.0f s: it stays on the UTM (the "
+                      "next start returns it)", tool, limit_s)
+        except Exception as exc:
+            log.error("returning %s before stopping failed: %s (the next start returns it)",
+                      tool, exc)
 
     # -- state and reporting ---------------------------------------------------------------
 
@@ -346,9 +376,10 @@ class GardenApp:
 
     def pause(self) -> None:
         """Pause: the move of a cut in progress is aborted (`@`), the sequence makes itself
-        safe (blade off, tool up) and the cut is done again on resume (a cut between two
-        moves finishes first); a dose in progress is finished (a partial dose cannot be
-        topped up exactly); the action then waits for resume."""
+        safe (blade off, tool up), and on resume the cut is made again unless the blade
+        had gone through (or may have, and no on-board image shows the leaf still there);
+        a dose in progress is finished (a partial dose cannot be topped up exactly); the
+        action then waits for resume."""
         was = self.machine.state
         self._resume.clear()
         self.machine.to(AppState.PAUSED, "pause command")

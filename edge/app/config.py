@@ -355,6 +355,9 @@ class ServiceConfig(_Model):
     worker_stuck_s: float = Field(900.0, gt=0, le=86_400,
                                   description="a worker job longer than this is stuck")
     loop_tick_s: float = Field(1.0, gt=0, le=60, description="health check period, s")
+    return_tool_s: float = Field(45.0, gt=0, le=600,
+                                 description="on stop, how long putting the tool on the "
+                                             "mount back in its rack may take, s")
 
 
 class AppConfig(_Model):

@@ -1,6 +1,7 @@
 """What every job of the garden service is given: the garden's configuration, clock and
-cycle, the journal's thread, the reporter, the worker, the machine and its state, and the
-rules of the one action running (its pause checkpoint and its tool steps).
+cycle, the journal's thread, the reporter, the worker, the machine and its state, the tool
+keeper (what is on the mount), and the rules of the one action running (its pause
+checkpoint and its tool steps).
 
 `GardenApp` is the one implementation; a job's tests may give a smaller one.
 """
@@ -8,8 +9,9 @@ rules of the one action running (its pause checkpoint and its tool steps).
 from __future__ import annotations
 
 from collections.abc import Awaitable
-from typing import Protocol, TypeVar
+from typing import TYPE_CHECKING, Protocol, TypeVar
 
+from drivers.farmbot.errors import LinkLost
 from edge.app.clock import Clock
 from edge.app.config import AppConfig
 from edge.app.hardware import Machinery
@@ -20,6 +22,9 @@ from edge.app.schedule import GardenSchedule
 from edge.app.worker import Worker
 from edge.garden.state import Placement
 from edge.garden.types import ParameterSet
+
+if TYPE_CHECKING:  # the keeper is itself given a GardenContext
+    from edge.app.tool_keeper import ToolKeeper
 
 T = TypeVar("T")
 
@@ -38,6 +43,7 @@ class GardenContext(Protocol):
     worker: Worker
     journal_thread: JournalThread
     report: Reporter
+    tool_keeper: ToolKeeper
 
     async def checkpoint(self) -> None:
         """Wait while paused (an e-stop cancels the action, waiting or not)."""
@@ -56,4 +62,15 @@ class Paused(Exception):
     """The current tool step was aborted by a pause."""
 
 
-__all__ = ["GardenContext", "Paused"]
+def link_failed(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) is the FarmBot link going away (a USB blip, a
+    board reset): an action that met it may be tried again once the link is back."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, LinkLost):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+__all__ = ["GardenContext", "Paused", "link_failed"]

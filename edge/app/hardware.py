@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -24,7 +24,7 @@ from drivers.farmbot.pty_server import PtyServer
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.emulation import RackTwin, attach_depth_sensor
-from drivers.tools.records import IrrigationRecord, PruneRecord
+from drivers.tools.records import IrrigationRecord, PartRecord, PruneRecord
 from drivers.tools.toolkit import ToolKit, firmware_parameters, safe_outputs
 from edge.app.config import AppConfig
 
@@ -83,6 +83,14 @@ class Machinery(Protocol):
 
     def on_link_state(self, listener: Callable[[str], None]) -> None:
         """Call `listener(state name)` when the link changes state."""
+        ...
+
+    def on_tool_change(self, hook: Callable[[str, str | None], Awaitable[None]]) -> None:
+        """Await `hook(event, tool)` at every mount event (see ToolRack.on_change)."""
+        ...
+
+    async def return_tool(self) -> PartRecord:
+        """Put the tool on the UTM back in its slot (see ToolKit.return_tool)."""
         ...
 
     async def close(self) -> None:
@@ -264,6 +272,14 @@ class Hardware:
     async def name_tool(self, name: str | None) -> str | None:
         """ToolKit.name_tool, once the link is ready."""
         return await (await self.ready()).name_tool(name)
+
+    def on_tool_change(self, hook: Callable[[str, str | None], Awaitable[None]]) -> None:
+        """Await `hook(event, tool)` at every mount event of the rack."""
+        self._need().rack.on_change = hook
+
+    async def return_tool(self) -> PartRecord:
+        """ToolKit.return_tool, once the link is ready."""
+        return await (await self.ready()).return_tool()
 
     def on_link_state(self, listener: Callable[[str], None]) -> None:
         """Forward link state changes (LinkState values) to `listener`; an e-stop the link

@@ -12,6 +12,10 @@ Tables (times are UTC ISO 8601 strings; JSON columns hold the records as data):
     doses      water given, per plant and day, mL
     errors     every error the service recorded (where, message)
     images     every capture: path, status (ok / refused) and reason
+    cut_steps  each step of each attempt at a cut, as it starts and ends (how far a cut
+               got when the service died: a restart cuts again only what was not cut)
+    mounts     every mount and unmount of a tool, as it starts and ends (which tool is on
+               the UTM after a restart)
 
 A finished action (`done`) is never run again for the same key: after a power cut the
 service reads the journal and carries on. `synchronous=FULL`: a commit survives a power cut.
@@ -32,7 +36,8 @@ from pathlib import Path
 from typing import Any
 
 SCHEMA_VERSION = 1
-TABLES = ("tasks", "actions", "states", "tracks", "prunes", "doses", "errors", "images")
+TABLES = ("tasks", "actions", "states", "tracks", "prunes", "doses", "errors", "images",
+          "cut_steps", "mounts")
 FINAL = ("done", "failed", "cancelled", "interrupted", "skipped")
 
 _SCHEMA = """
@@ -63,6 +68,13 @@ CREATE TABLE IF NOT EXISTS errors (
 CREATE TABLE IF NOT EXISTS images (
     id INTEGER PRIMARY KEY AUTOINCREMENT, at TEXT NOT NULL, cycle INTEGER NOT NULL,
     day INTEGER NOT NULL, path TEXT, status TEXT NOT NULL, reason TEXT, taken_at TEXT);
+CREATE TABLE IF NOT EXISTS cut_steps (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, action_key TEXT NOT NULL, cycle INTEGER NOT NULL,
+    day INTEGER NOT NULL, attempt INTEGER NOT NULL, step TEXT NOT NULL, phase TEXT NOT NULL,
+    ok INTEGER, detail TEXT, at TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS mounts (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, at TEXT NOT NULL, cycle INTEGER NOT NULL,
+    event TEXT NOT NULL, tool TEXT);
 """
 
 
@@ -324,6 +336,38 @@ class Journal:
         rows = self._query("SELECT * FROM images WHERE cycle=? AND day=? ORDER BY id DESC "
                            "LIMIT 1", (cycle, day))
         return rows[0] if rows else None
+
+    # -- how far a cut got, what is on the mount -------------------------------------------
+
+    def record_cut_step(self, key: str, cycle: int, day: int, attempt: int, step: str,
+                        phase: str, ok: bool | None = None,
+                        detail: dict[str, Any] | None = None) -> None:
+        """Step `step` of attempt `attempt` at cut `key` ("start" before it acts, "end"
+        with `ok` after)."""
+        if phase not in ("start", "end"):
+            raise ValueError(f"not a step phase: {phase!r}")
+        with self._tx() as db:
+            db.execute("INSERT INTO cut_steps (action_key, cycle, day, attempt, step, phase, "
+                       "ok, detail, at) VALUES (?,?,?,?,?,?,?,?,?)",
+                       (key, cycle, day, attempt, step, phase,
+                        None if ok is None else int(ok), _json(detail), self._at()))
+
+    def cut_steps(self, key: str) -> list[dict[str, Any]]:
+        """The recorded steps of cut `key`, in order (detail decoded, ok as bool or None)."""
+        rows = self._query("SELECT * FROM cut_steps WHERE action_key=? ORDER BY id", (key,))
+        return [{**dict(r), "ok": None if r["ok"] is None else bool(r["ok"]),
+                 "detail": json.loads(r["detail"]) if r["detail"] else {}} for r in rows]
+
+    def record_mount(self, cycle: int, event: str, tool: str | None) -> None:
+        """A mount event: "mounting", "mounted", "unmounting", "unmounted" or "named"."""
+        with self._tx() as db:
+            db.execute("INSERT INTO mounts (at, cycle, event, tool) VALUES (?,?,?,?)",
+                       (self._at(), cycle, event, tool))
+
+    def last_mount(self) -> tuple[str, str | None] | None:
+        """(event, tool) of the last mount event, None if there never was one."""
+        rows = self._query("SELECT event, tool FROM mounts ORDER BY id DESC LIMIT 1")
+        return (rows[0]["event"], rows[0]["tool"]) if rows else None
 
     # -- listing and export ----------------------------------------------------------------
 

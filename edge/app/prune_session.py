@@ -5,18 +5,29 @@ before and after, journal. A finished cut is never repeated."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import json
 import logging
 import math
+from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from drivers.camera import CameraError, CameraSource
 from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
-from edge.app.context import GardenContext, Paused
+from drivers.tools.records import STEP_HOOK
+from edge.app.context import GardenContext, Paused, link_failed
+from edge.app.cut_progress import (
+    CUT_POINT_STEP,
+    events_of_record,
+    events_of_rows,
+    last_cut_point,
+    progress_of,
+)
 from edge.app.journal import action_key, manual_stamp
 from edge.app.machine import AppState
 from edge.app.operator import OperatorDesk
@@ -98,6 +109,7 @@ class PruneSession:
                 continue
             outcome = await self._prune_one(day, cut, key, tool)
             {"done": done, "failed": failed, "not cut": not_cut}[outcome].append(cut.plant)
+        await garden.tool_keeper.put_back("the end of the prune session")
         report.event("prune session", day=day, pruned=done, failed=failed, skipped=skipped,
                      not_cut=not_cut)
         return {"ok": not failed, "day": day, "pruned": done, "failed": failed,
@@ -120,16 +132,29 @@ class PruneSession:
 
     async def _prune_one(self, day: int, cut: PlannedPrune, key: str, tool: str) -> str:
         """One planned cut: servo, cut, verify. "done", "failed" or "not cut" (servoing
-        failed and the configuration or the operator said skip)."""
+        failed and the configuration or the operator said skip).
+
+        Each attempt journals its cut point (with the before image) and every step of the
+        tool sequence as it starts and ends. An attempt after an earlier one (a pause, a
+        restart) first asks how far that got: a cut made is done, one the blade may have
+        made is looked at with the on-board camera and cut again only if the leaf is still
+        there (without a camera it is not cut again)."""
         garden = self.garden
         journal = garden.journal_thread
         report = garden.report
         half = garden.config.garden.half
+        link_retries = 0
         while True:
             await garden.checkpoint()
             report.set_action("pruning", cut.plant)
             await journal.run(journal.journal.start, key)
+            earlier = await journal.run(journal.journal.cut_steps, key)
+            attempt = 1 + max((int(r["attempt"]) for r in earlier), default=0)
+            point_cm: tuple[float, float] | None = None
+            before: np.ndarray | None = None
             try:
+                if earlier and await self._earlier_attempt_cut(day, cut, key, tool, earlier):
+                    return "done"
                 point_cm, servo = await self._servo(day, cut)
                 if point_cm is None:
                     reason = f"not cut: {servo.get('decision')}"
@@ -139,8 +164,13 @@ class PruneSession:
                                  reason=reason, servo_reason=servo.get("reason"))
                     return "not cut"
                 before = await self._look_at(point_cm, reuse=True)
-                record = await garden.tool_step(garden.machinery.prune(
-                    cut.center_cm, point_cm, tool, half=half))
+                await self._journal_cut_point(day, key, attempt, tool, point_cm, before)
+                token = STEP_HOOK.set(functools.partial(self._journal_step, day, key, attempt))
+                try:
+                    record = await garden.tool_step(garden.machinery.prune(
+                        cut.center_cm, point_cm, tool, half=half))
+                finally:
+                    STEP_HOOK.reset(token)
                 verdict = await self._verify_cut(point_cm, before)
             except Paused:
                 await journal.run(journal.journal.finish, key, "cancelled",
@@ -152,13 +182,11 @@ class PruneSession:
                                   error=garden.why_cancelled())
                 raise
             except (SequenceFailed, ToolError, FarmbotError) as exc:
-                result = exc.record.to_dict() if isinstance(exc, SequenceFailed) else None
-                await journal.run(journal.journal.finish, key, "failed", result, str(exc))
-                if result is not None:
-                    await journal.run(journal.journal.save_prune, key, garden.cycle, day,
-                                      cut.plant, "failed", result)
-                report.error("prune", f"{cut.plant}: {exc}", day)
-                return "failed"
+                outcome = await self._after_failure(day, cut, key, tool, exc, point_cm, before)
+                if outcome == "retry" and link_retries < 1:
+                    link_retries += 1  # the link came back: the blade never reached the leaf
+                    continue
+                return "done" if outcome == "done" else "failed"
             verified = record.outcome == "done" and any(
                 s.name == "lower" and s.ok for s in record.steps)
             doc = {**record.to_dict(), "servo": servo, "cut_check": verdict}
@@ -169,9 +197,7 @@ class PruneSession:
                                   "unverified", doc)
                 report.error("prune", f"{cut.plant}: the cut could not be verified", day)
                 return "failed"
-            await journal.run(journal.journal.finish, key, "done", doc)
-            await journal.run(journal.journal.save_prune, key, garden.cycle, day, cut.plant,
-                              "done", doc)
+            await self._journal_done(day, cut, key, doc)
             report.event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
                          point_cm=list(point_cm), rate=cut.rate,
                          servo_error_cm=servo.get("error_cm"),
@@ -179,6 +205,104 @@ class PruneSession:
                          depth_cm=record.depth_cm, duration_s=round(record.duration_s, 3))
             return "done"
 
+    async def _journal_done(self, day: int, cut: PlannedPrune, key: str,
+                            doc: dict[str, Any], error: str | None = None) -> None:
+        journal = self.garden.journal_thread
+        await journal.run(journal.journal.finish, key, "done", doc, error)
+        await journal.run(journal.journal.save_prune, key, self.garden.cycle, day, cut.plant,
+                          "done", doc)
+
+    async def _journal_step(self, day: int, key: str, attempt: int, step: str, phase: str,
+                            ok: bool | None, detail: dict[str, Any]) -> None:
+        """A step of the tool sequence, as it starts and ends (the STEP_HOOK of a cut)."""
+        journal = self.garden.journal_thread
+        await journal.run(journal.journal.record_cut_step, key, self.garden.cycle, day,
+                          attempt, step, phase, ok, _plain(detail))
+
+    async def _journal_cut_point(self, day: int, key: str, attempt: int, tool: str,
+                                 point_cm: tuple[float, float],
+                                 before: np.ndarray | None) -> None:
+        """Before the sequence: where it cuts, and the on-board image of the leaf kept on
+        disk, for the check after a restart."""
+        path = None
+        if before is not None:
+            folder = self.garden.config.data_path(Path("cuts"))
+            path = folder / f"{key.replace('/', '_').replace('@', '-')}-a{attempt}.png"
+            if not await asyncio.to_thread(_write_png, path, before):
+                log.error("could not keep the before image of %s at %s", key, path)
+                path = None
+        await self._journal_step(day, key, attempt, CUT_POINT_STEP, "start", None, {
+            "point_cm": list(point_cm), "tool": tool,
+            "before_image": None if path is None else str(path)})
+
+    async def _earlier_attempt_cut(self, day: int, cut: PlannedPrune, key: str, tool: str,
+                                   earlier: list[dict[str, Any]]) -> bool:
+        """Whether an earlier attempt (a pause, a restart) already cut: journaled done then
+        (True); False when the cut must be made (again)."""
+        report = self.garden.report
+        progress = progress_of(tool, events_of_rows(earlier))
+        if progress == "none":
+            return False
+        doc: dict[str, Any] = {"resumed": True, "cut_made": progress,
+                               "attempts": max(int(r["attempt"]) for r in earlier)}
+        if progress == "maybe":
+            point = last_cut_point(earlier) or {}
+            check = await self._check_again(point)
+            doc["cut_check"] = check
+            if check is not None and check.get("checked") and not check.get("leaf_gone"):
+                report.event("prune resumed", day=day, plant=cut.plant, key=key,
+                             decision="the leaf is still there: cut again")
+                return False
+            if check is None or not check.get("checked"):
+                doc["note"] = ("the blade was going through the leaf when the last attempt "
+                               "stopped; not cut again without an on-board image to check")
+        await self._journal_done(day, cut, key, doc)
+        report.event("pruned", day=day, plant=cut.plant, key=key, tool=tool, resumed=True,
+                     cut_made=progress, leaf_gone=(doc.get("cut_check") or {}).get("leaf_gone"))
+        return True
+
+    async def _check_again(self, point: dict[str, Any]) -> dict[str, Any] | None:
+        """Compare the journaled before image of a cut point with a new on-board image
+        there; None without the image or an on-board camera."""
+        path, point_cm = point.get("before_image"), point.get("point_cm")
+        if not path or point_cm is None or self.onboard is None:
+            return None
+        before = await asyncio.to_thread(cv2.imread, str(path), cv2.IMREAD_COLOR)
+        if before is None:
+            log.error("the before image %s cannot be read", path)
+            return None
+        return await self._verify_cut((float(point_cm[0]), float(point_cm[1])), before)
+
+    async def _after_failure(self, day: int, cut: PlannedPrune, key: str, tool: str,
+                             exc: Exception, point_cm: tuple[float, float] | None,
+                             before: np.ndarray | None) -> str:
+        """A cut whose sequence failed: journaled as what happened. "done" when the blade
+        went through (whatever failed after), "retry" when it never reached the leaf and
+        the link failed (the next attempt waits for the link), "failed" otherwise."""
+        garden = self.garden
+        journal = garden.journal_thread
+        record = exc.record if isinstance(exc, SequenceFailed) else None
+        result = record.to_dict() if record is not None else None
+        progress = progress_of(tool, events_of_record(record)) if record is not None else "none"
+        if progress != "none" and result is not None:
+            check = None
+            if progress == "maybe" and point_cm is not None:
+                with contextlib.suppress(SequenceFailed, ToolError, FarmbotError, Paused):
+                    check = await self._verify_cut(point_cm, before)
+            leaf_there = check is not None and check.get("checked") and not check.get(
+                "leaf_gone")
+            if not leaf_there:
+                doc = {**result, "cut_made": progress, "cut_check": check}
+                await self._journal_done(day, cut, key, doc, error=str(exc))
+                garden.report.event("pruned", day=day, plant=cut.plant, key=key, tool=tool,
+                                    cut_made=progress, after_failure=str(exc))
+                return "done"
+        await journal.run(journal.journal.finish, key, "failed", result, str(exc))
+        if result is not None:
+            await journal.run(journal.journal.save_prune, key, garden.cycle, day, cut.plant,
+                              "failed", result)
+        garden.report.error("prune", f"{cut.plant}: {exc}", day)
+        return "retry" if progress == "none" and link_failed(exc) else "failed"
     async def _look_at(self, point_cm: tuple[float, float], *,
                        reuse: bool = False) -> np.ndarray | None:
         """An on-board image with the head over `point_cm` (for verifying the cut); None
@@ -269,3 +393,13 @@ class PruneSession:
             return corrected, detail
         detail["decision"] = "skip (servo_failure = skip)"
         return None, detail
+
+
+def _write_png(path: Path, image: np.ndarray) -> bool:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return bool(cv2.imwrite(str(path), image))
+
+
+def _plain(detail: dict[str, Any]) -> dict[str, Any]:
+    """A step's detail as JSON-ready data (numbers, strings, lists)."""
+    return json.loads(json.dumps(detail, default=str))

@@ -304,3 +304,14 @@ async def make_app(tmp_path: Path, broker: Broker) -> AsyncIterator[Callable[...
     yield factory
     for app in made:
         await app.stop("test over")
+
+
+@pytest.fixture
+async def garden(tmp_path: Path) -> AsyncIterator[Any]:
+    """A small GardenContext for the room tests (tests/app/rooms.py)."""
+    from tests.app.rooms import make_garden
+
+    made = make_garden(tmp_path)
+    yield made
+    made.worker.close()
+    await made.journal_thread.close()

@@ -152,7 +152,12 @@ async def test_pause_and_resume_during_a_prune(make_app, probe: Probe) -> None:
     rows = app.journal.actions(day=31)
     assert [r.status for r in rows] == ["done"]
     assert [p["outcome"] for p in app.journal.rows("prunes")] == ["done"]
-    assert sum(w.value == 1 for w in writes) == 2 and writes[-1].value == 0  # one re-cut
+    # the blade was going through the canopy when the pause stopped it: without an
+    # on-board camera to check, the leaf is not cut again blindly
+    assert rows[0].result["cut_made"] == "maybe" and rows[0].result["resumed"]
+    assert sum(w.value == 1 for w in writes) == 1 and writes[-1].value == 0  # no re-cut
+    steps = [(r["step"], r["phase"]) for r in app.journal.cut_steps(rows[0].key)]
+    assert steps[0] == ("cut point", "start") and ("lower", "start") in steps
     pruned = await probe.wait_for("/event", lambda m: m.json()["type"] == "pruned")
     assert pruned.json()["plant"] == "kale_1"
 
@@ -173,7 +178,8 @@ async def test_broker_restart_mid_cycle(make_app, probe: Probe, broker: Broker) 
                              and m.json()["plant"] == p, after=mark)
     state = await probe.wait_for("/state", after=mark)
     assert state.json()["cycle_day"] == 31
-    assert app.journal.task_status(1, "irrigate@31") == "done"
+    # the session ends once the nozzle is back in the rack
+    await until(lambda: app.journal.task_status(1, "irrigate@31") == "done", timeout_s=30)
     assert sum(r["dose_ml"] for r in app.journal.rows("doses")) == 800.0
 
 

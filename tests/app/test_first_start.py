@@ -18,6 +18,7 @@ from edge.app.machine import AppState
 from edge.app.mqtt import MqttBridge
 from edge.app.service import build_app
 from tests.app.conftest import Broker, Probe, SimClock, free_port, local, make_config
+from tests.app.test_app_mqtt import until
 
 
 def result(name: str, status: str):
@@ -108,7 +109,10 @@ async def test_the_operator_names_a_tool_left_on_the_mount(make_app, probe: Prob
     assert state.json()["operator_needed"] is None
     probe.command("irrigate", '{"plants": ["kale_1"]}')
     await probe.wait_for("cmd/irrigate/result", result("irrigate", "done"), timeout_s=60)
-    assert rack.events[-2:] == ["returned rotary_y", "mounted nozzle"]
+    # the nozzle goes back to the rack at the end of the session
+    await until(lambda: rack.events[-1] == "returned nozzle", timeout_s=30)
+    assert rack.events[-3:] == ["returned rotary_y", "mounted nozzle", "returned nozzle"]
+    assert app.machinery.tool_on_mount() is None
     probe.command("tool", '{}')
     bad = await probe.wait_for("cmd/tool/result", result("tool", "error"))
     assert "mounted" in bad.json()["reason"]
@@ -133,3 +137,39 @@ async def test_an_unreachable_broker_is_said_at_once_and_at_every_retry(
     said = [r.getMessage() for r in caplog.records if "cannot be reached" in r.getMessage()]
     assert len(said) >= 3
     assert said[0].startswith(f"MQTT broker 127.0.0.1:{port} cannot be reached (attempt 1)")
+
+
+async def test_a_stop_puts_the_tool_back_in_its_rack(make_app, probe: Probe) -> None:
+    app = await make_app(local(31, 12))
+    rack = app.machinery.rack_twin
+    await probe.wait_for("/state", lambda m: m.json()["state"] == "idle")
+    probe.command("irrigate", '{}')
+    await until(lambda: len(app.journal.rows("doses")) == 1, timeout_s=30)
+    assert app.machinery.tool_on_mount() == "nozzle"
+    await app.stop("test: SIGTERM mid-session")
+    assert rack.events[-1] == "returned nozzle" and rack.on_utm is None
+    assert app.machinery.tool_on_mount() is None
+
+
+async def test_a_restart_returns_the_tool_the_journal_mounted(tmp_path: Path, broker: Broker,
+                                                             probe: Probe) -> None:
+    from edge.app.journal import Journal
+
+    config = make_config(tmp_path / "data", broker.port)
+    with Journal(config.journal_path) as journal:  # the last run was killed mid-session
+        journal.record_mount(1, "mounting", "rotary_y")
+        journal.record_mount(1, "mounted", "rotary_y")
+    app = await build_app(config, clock=SimClock(local(31, 12), rate=0.0))
+    rack = app.machinery.rack_twin
+    rack.on_utm, rack.in_slot["rotary_y"] = "rotary_y", False  # as the killed run left it
+    await app.machinery.tools.prepare()  # what the hardware's start finds: a tool, unnamed
+    assert app.machinery.tool_on_mount() == "?"
+    try:
+        await app.start()
+        await until(lambda: rack.on_utm is None, timeout_s=30)
+        assert rack.events[-1] == "returned rotary_y" and rack.in_slot["rotary_y"]
+        await until(lambda: not app.busy)
+        assert app.machine.state == AppState.IDLE and app.state_doc()["operator_needed"] is None
+        assert app.journal.last_mount() == ("unmounted", "rotary_y")
+    finally:
+        await app.stop("test over")

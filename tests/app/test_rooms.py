@@ -9,115 +9,28 @@ import asyncio
 import datetime as dt
 import threading
 from collections.abc import Awaitable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
-import pytest
 
-from drivers.camera import CameraError, Capture
-from drivers.tools.errors import ToolError
-from drivers.tools.records import IrrigationRecord, PlantDose, PruneRecord, StepRecord
+from drivers.camera import Capture
 from edge.app.clock import SimClock
 from edge.app.command_handler import CommandHandler
 from edge.app.commands import CorrectCommand
-from edge.app.config import AppConfig, parse_config
 from edge.app.irrigation import IrrigationJob
 from edge.app.journal import Journal, action_key
 from edge.app.journal_thread import JournalThread
-from edge.app.machine import AppState, Machine
+from edge.app.machine import AppState
 from edge.app.operator import OperatorDesk
 from edge.app.planner import PlannedPrune
 from edge.app.prune_session import PruneSession
-from edge.app.reporting import Reporter
-from edge.app.schedule import GardenSchedule
 from edge.app.schedule_runner import ScheduleRunner
 from edge.app.sensing import SensingJob
 from edge.app.worker import Worker
-from edge.garden.state import GardenState, load_placement
-from edge.garden.types import load_parameter_set
-
-T = TypeVar("T")
-START = dt.datetime(2026, 5, 1, 8, 0, tzinfo=dt.UTC)
-
-
-class FakeMachinery:
-    """The machine: records what it is asked; `fail_on` plants fail their dose."""
-
-    def __init__(self) -> None:
-        self.doses: list[tuple[str, float]] = []
-        self.cuts: list[tuple[tuple[float, float], tuple[float, float], str]] = []
-        self.fail_on: set[str] = set()
-
-    async def irrigate(self, plants: dict[str, Any], dose_ml: float, *,
-                       half: str) -> IrrigationRecord:
-        (name, center), = plants.items()
-        if name in self.fail_on:
-            raise ToolError(f"valve of {name} stuck")
-        self.doses.append((name, dose_ml))
-        return IrrigationRecord(half, (name,), (PlantDose(name, center, dose_ml, 1.0),),
-                                dose_ml, 0.0, "now", 1.0, "done", ())
-
-    async def prune(self, center: Any, point: Any, tool: str, *, half: str) -> PruneRecord:
-        self.cuts.append((tuple(center), tuple(point), tool))
-        lower = StepRecord("lower", 0.0, 0.1, True)
-        return PruneRecord(tool, None, half, tuple(center), tuple(point), (0.0, 0.0), "now",
-                           1.0, "done", (lower,), depth_cm=20.0)
-
-    async def travel_over(self, point_cm: Any, *, half: str) -> None:
-        return None
-
-
-@dataclass
-class Garden:
-    """A GardenContext of real parts (config, clock, journal, reporter, worker) and fakes."""
-
-    config: AppConfig
-    clock: SimClock
-    journal: Journal
-    machinery: FakeMachinery = field(default_factory=FakeMachinery)
-    machine: Machine = field(default_factory=Machine)
-    worker: Worker = field(default_factory=Worker)
-    paused: asyncio.Event = field(default_factory=asyncio.Event)
-    transitioned: asyncio.Event = field(default_factory=asyncio.Event)
-    events: list[dict[str, Any]] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        self.cycle = self.config.garden.cycle
-        self.schedule = GardenSchedule(self.config.garden, self.config.schedule)
-        self.placement = load_placement("paper-16")
-        self.params = load_parameter_set("calibrated")
-        self.journal_thread = JournalThread(self.journal)
-        self.report = Reporter(self.clock, self.cycle, self.journal_thread, lambda: None)
-        self.report.add_listener(self.events.append)
-        self.machine.to(AppState.IDLE, "test")
-        self.paused.set()
-
-    async def checkpoint(self) -> None:
-        await self.paused.wait()
-
-    async def tool_step(self, coro: Awaitable[T]) -> T:
-        return await coro
-
-    def why_cancelled(self) -> str:
-        return "cancelled"
-
-    def types(self) -> list[str]:
-        return [e["type"] for e in self.events]
-
-
-@pytest.fixture
-async def garden(tmp_path: Path) -> Any:
-    config = parse_config({"garden": {"cycle_start": dt.date(2026, 5, 1), "timezone": "UTC",
-                                      "placement": "paper-16"},
-                           "mqtt": {"enabled": False},
-                           "service": {"data_dir": str(tmp_path)}}, "test", env={})
-    made = Garden(config, SimClock(START, 0.0), Journal(tmp_path / "journal.sqlite"))
-    yield made
-    made.worker.close()
-    await made.journal_thread.close()
-
+from edge.garden.state import GardenState
+from tests.app.rooms import START, FakeCamera, Garden
 
 # -- worker, journal thread, reporter ---------------------------------------------------------
 
@@ -268,21 +181,6 @@ async def test_the_operator_answers_a_waiting_cut_or_it_times_out(garden: Garden
 
 
 # -- sensing, irrigation, pruning ---------------------------------------------------------------
-
-
-class FakeCamera:
-    def __init__(self, image: np.ndarray | None) -> None:
-        self.image = image
-        self.shots = 0
-
-    async def capture(self) -> Capture:
-        self.shots += 1
-        if self.image is None:
-            raise CameraError("the camera is off")
-        return Capture(self.image, START, "fake", b"png", ".png")
-
-    def close(self) -> None:
-        return None
 
 
 @dataclass
