@@ -8,7 +8,9 @@ import logging
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 
+from drivers.tools.errors import ToolConfigError
 from edge.app.commands import (
+    MAX_NAME_CHARS,
     CommandError,
     CorrectCommand,
     IrrigateCommand,
@@ -16,6 +18,7 @@ from edge.app.commands import (
     ToolCommand,
     parse_command,
     reply,
+    shorten,
 )
 from edge.app.machine import Machine
 from edge.app.operator import OperatorDesk
@@ -27,6 +30,10 @@ RETAINED = ("a retained command is not acted on (the broker keeps it and gives i
             "message")
 RETAINED_ESTOP = ("e-stopped: this e-stop was a retained message, which stops the machine at "
                   "every connection until it is cleared (an empty retained message)")
+CLEARED = ("an empty retained message (what clearing a retained command sends) is not a "
+           "command: nothing done")
+CLEARED_ESTOP = ("e-stopped: an empty retained e-stop (what clearing a retained one sends) "
+                 "stops all the same; unlock when ready")
 
 
 class CommandTarget(Protocol):
@@ -79,20 +86,40 @@ class CommandHandler:
     def handle(self, name: str, payload: bytes, retained: bool = False) -> None:
         """One command: validate, refuse with a reason, or act. A retained command (the
         broker's copy of an old one, given at every subscription) is refused; a retained
-        e-stop still stops the machine (and says how to clear it)."""
+        e-stop still stops the machine (and says how to clear it). Every command gets a
+        reply, even one that trips over a bug here (an error reply, the traceback logged)."""
+        try:
+            self._handle(name, payload, retained)
+        except Exception as exc:  # (an e-stop that raises is answered in _handle)
+            log.exception("command %s: unexpected error (payload %r)",
+                          shorten(name, MAX_NAME_CHARS), payload[:200])
+            self.send(name, reply(name, "done" if name == "estop" else "error",
+                                  reason=f"{'e-stopped; ' if name == 'estop' else ''}"
+                                         f"internal error: {type(exc).__name__}"))
+
+    def _handle(self, name: str, payload: bytes, retained: bool) -> None:
         target = self.target
+        cleared = retained and not payload.strip()
         if name == "estop":  # first, before parsing anything: the E goes out now
-            target.estop("estop command")
+            try:
+                target.estop("estop command")
+            except Exception as exc:
+                log.exception("the e-stop command failed")
+                self.send(name, reply(name, "failed",
+                                      reason=f"the e-stop failed: {type(exc).__name__}: {exc}"))
+                return
             if retained:
-                self.send(name, reply(name, "done", reason=RETAINED_ESTOP))
+                self.send(name, reply(name, "done",
+                                      reason=CLEARED_ESTOP if cleared else RETAINED_ESTOP))
                 return
         if retained:
-            self.send(name, reply(name, "refused", reason=RETAINED))
+            self.send(name, reply(name, "refused", reason=CLEARED if cleared else RETAINED))
             return
         try:
             command = parse_command(name, payload)
         except CommandError as exc:
-            log.warning("malformed command %s: %s (payload %r)", name, exc, payload[:200])
+            log.warning("malformed command %s: %s (payload %r)", shorten(name, MAX_NAME_CHARS),
+                        exc, payload[:200])
             if name == "estop":  # stopped all the same: say so, and what was wrong
                 self.send(name, reply(name, "done", reason=f"e-stopped; payload ignored: "
                                                            f"{exc}"))
@@ -160,6 +187,10 @@ class CommandHandler:
             except asyncio.CancelledError:
                 self.send(name, reply(name, "failed", cid, "cancelled"))
                 raise
+            except ToolConfigError as exc:  # the operator named a tool the rack lacks
+                log.warning("command %s failed: %s", name, exc)
+                self.send(name, reply(name, "failed", cid, f"{type(exc).__name__}: {exc}"))
+                return
             except Exception as exc:
                 log.exception("command %s failed", name)
                 self.send(name, reply(name, "failed", cid, f"{type(exc).__name__}: {exc}"))

@@ -1,10 +1,11 @@
 """MQTT commands (`<prefix>/<garden>/cmd/<name>`) and their replies, validated with pydantic.
 
-A payload is a JSON object (at most MAX_PAYLOAD_BYTES); commands without arguments may be
+A payload is a JSON object in UTF-8 (at most MAX_PAYLOAD_BYTES); commands without arguments may be
 empty, but `prune` and `irrigate`, which act on every plant without a choice, need one:
 `{}` says "every plant", an empty payload (what clearing a retained message sends) says
 nothing. Every command may carry an `id` (echoed in its replies). Replies go to
-`.../cmd/<name>/result`:
+`.../cmd/<name>/result`, a reason shortened to MAX_REASON_CHARS (the first MAX_PROBLEMS
+validation problems), so that no hostile command makes a reply the broker refuses:
 
     {"command": "prune", "id": "42", "status": "accepted"}
     {"command": "prune", "id": "42", "status": "done", "detail": {...}}
@@ -34,6 +35,13 @@ class PruneCommand(_Command):
     plant: str | None = Field(None, min_length=1, max_length=64)
     rate: float | None = Field(None, gt=0, lt=1)
     tool: Literal["rotary", "shears"] | None = None
+
+    @model_validator(mode="after")
+    def _rate_of_one(self) -> PruneCommand:
+        if self.rate is not None and self.plant is None:  # else ignored: a whole session
+            raise ValueError("rate is the cut of one plant: give plant too (a session "
+                             "without plant takes the policy's rates)")
+        return self
 
 
 class IrrigateCommand(_Command):
@@ -84,6 +92,11 @@ MODELS: dict[str, type[_Command]] = {
 
 MAX_PAYLOAD_BYTES = 16 * 1024  # a command is a few fields; the broker refuses more too
 NEEDS_OBJECT = frozenset({"prune", "irrigate"})  # an empty payload must not mean "all"
+# a reply stays small whatever the command was (a 16 KiB payload of unknown keys, a topic
+# name of 60 kB): a packet over the broker's max_packet_size costs the service its connection
+MAX_NAME_CHARS = 64  # of a command's name, as a reply or a reason repeats it
+MAX_PROBLEMS = 5  # validation problems listed in a reply
+MAX_REASON_CHARS = 1000
 
 
 class CommandError(ValueError):
@@ -94,10 +107,14 @@ def parse_command(name: str, payload: bytes) -> _Command:
     """The validated command `name` from its payload; CommandError for a bad one."""
     model = MODELS.get(name)
     if model is None:
-        raise CommandError(f"unknown command {name!r} (commands: {', '.join(MODELS)})")
+        raise CommandError(f"unknown command {shorten(name, MAX_NAME_CHARS)!r} "
+                           f"(commands: {', '.join(MODELS)})")
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise CommandError(f"payload of {len(payload)} bytes (at most {MAX_PAYLOAD_BYTES})")
-    text = payload.decode("utf-8", errors="replace").strip()
+    try:  # JSON is UTF-8: garbage must not decode to a valid command
+        text = payload.decode("utf-8").strip()
+    except UnicodeDecodeError as exc:
+        raise CommandError(f"payload is not JSON: not UTF-8 text (byte {exc.start})") from None
     if not text:
         if name in NEEDS_OBJECT:
             raise CommandError(f"empty payload: send {{}} to {name} every plant, or name "
@@ -110,22 +127,37 @@ def parse_command(name: str, payload: bytes) -> _Command:
             raise CommandError(f"payload is not JSON ({exc.msg} at column {exc.colno})") from None
         except RecursionError:
             raise CommandError("payload is nested too deeply") from None
+        except ValueError as exc:  # an integer of more than 4300 digits
+            raise CommandError(f"payload is not JSON we read: {shorten(str(exc), 80)}") \
+                from None
     if not isinstance(doc, dict):
         raise CommandError("payload must be a JSON object (or empty)")
     try:
         return model.model_validate(doc)
     except ValidationError as exc:
-        raise CommandError(format_errors(exc, name).replace("\n", "; ")) from None
+        problems = format_errors(exc, name).split("\n")
+        listed = [shorten(p, 200) for p in problems[:MAX_PROBLEMS]]
+        more = len(problems) - len(listed)
+        raise CommandError("; ".join(listed) + (f"; and {more} more" if more else "")) \
+            from None
+
+
+def shorten(text: str, limit: int) -> str:
+    """`text`, cut to `limit` characters with how many were left out."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
 
 
 def reply(name: str, status: str, command_id: str | None = None, reason: str | None = None,
           detail: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A reply document (status: accepted, refused, done, failed, error)."""
-    doc: dict[str, Any] = {"command": name, "status": status}
+    """A reply document (status: accepted, refused, done, failed, error); the name and the
+    reason are shortened to stay far below any broker's packet limit."""
+    doc: dict[str, Any] = {"command": shorten(name, MAX_NAME_CHARS), "status": status}
     if command_id is not None:
         doc["id"] = command_id
     if reason is not None:
-        doc["reason"] = reason
+        doc["reason"] = shorten(reason, MAX_REASON_CHARS)
     if detail is not None:
         doc["detail"] = detail
     return doc
