@@ -16,6 +16,13 @@ paho-mqtt runs its network loop in its own thread and reconnects with exponentia
 (reconnect_min_s .. reconnect_max_s); received commands are handed to the asyncio loop.
 On every (re)connect: discovery, the current state (retained), then `online`; events
 published while the broker was away are kept (up to `max_pending`) and sent then.
+
+MQTT 5, for two of its features: the commands are subscribed with "retain as published", so
+that a command published with the retain flag is seen as retained (and refused) when it
+arrives live too, not only when the broker gives its stored copy at a later connection
+(MQTT 3.1.1 clears the flag on live delivery); and the broker says its maximum packet size
+in its CONNACK: a packet over it is never sent (it is logged), because the broker would
+drop the connection and paho would send the same packet again after every reconnect.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from typing import Any
 
 import paho.mqtt.client as mqtt
 from paho.mqtt.enums import CallbackAPIVersion, MQTTErrorCode
+from paho.mqtt.subscribeoptions import SubscribeOptions
 
 from edge.app.config import MqttConfig
 from edge.app.machine import COMMANDS
@@ -40,6 +48,7 @@ from edge.app.machine import COMMANDS
 log = logging.getLogger(__name__)
 VERSION = "0.1.0"
 CommandHandler = Callable[[str, bytes, bool], None]  # name, payload, retained
+MAX_TOPIC_BYTES = 65535  # MQTT's own limit (a two-byte length)
 
 
 class MqttBridge:
@@ -65,9 +74,11 @@ class MqttBridge:
         self.connected = threading.Event()
         self.connections = 0
         self.failed_attempts = 0  # connection attempts that failed since the last success
+        self.max_packet_bytes: int | None = None  # the broker's, from its CONNACK
+        self.too_large = 0  # packets not sent because they were over the broker's limit
         self._stopping = False
         client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=self.client_id,
-                             protocol=mqtt.MQTTv311, clean_session=True)
+                             protocol=mqtt.MQTTv5)
         if config.username is not None:
             client.username_pw_set(config.username, config.password)
         if config.tls is not None:
@@ -90,7 +101,8 @@ class MqttBridge:
 
     def start(self) -> None:
         """Connect in the background (retrying while the broker is away)."""
-        self.client.connect_async(self.config.host, self.config.port, self.config.keepalive_s)
+        self.client.connect_async(self.config.host, self.config.port, self.config.keepalive_s,
+                                  clean_start=True)  # no session kept: as clean_session
         self.client.loop_start()
 
     def stop(self, timeout_s: float = 3.0) -> None:
@@ -111,8 +123,8 @@ class MqttBridge:
         """The retained state; kept and re-sent on every reconnect."""
         with self._lock:
             self._state = state
-        if self.connected.is_set():
-            self.client.publish(self.state_topic, _dump(state), qos=1, retain=True)
+            if self.connected.is_set():
+                self._publish(self.state_topic, _dump(state), retain=True)
 
     def publish_event(self, event: dict[str, Any]) -> None:
         """One event (qos 1); kept while disconnected and sent on reconnect."""
@@ -123,14 +135,28 @@ class MqttBridge:
         self._send(f"{self.base}/cmd/{name}/result", _dump(doc))
 
     def _send(self, topic: str, payload: str) -> None:
-        if self.connected.is_set():
-            info = self.client.publish(topic, payload, qos=1)
-            if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS:
-                return
+        # under the lock: _on_connect sends what waits and marks the bridge connected at once,
+        # so nothing is left waiting for the next reconnect
         with self._lock:
+            if self.connected.is_set():
+                rc = self._publish(topic, payload)
+                if rc in (MQTTErrorCode.MQTT_ERR_SUCCESS, MQTTErrorCode.MQTT_ERR_PAYLOAD_SIZE):
+                    return  # sent, or never sendable
             if len(self._pending) == self._pending.maxlen:
                 log.warning("MQTT: %d messages waiting; the oldest is dropped", len(self._pending))
             self._pending.append((topic, payload))
+
+    def _publish(self, topic: str, payload: str, retain: bool = False) -> MQTTErrorCode:
+        """Publish (qos 1) unless the packet is over the broker's limit (or MQTT's for the
+        topic): then it is logged and dropped, the connection kept."""
+        size = _packet_bytes(topic, payload)
+        limit = self.max_packet_bytes
+        if len(topic.encode()) > MAX_TOPIC_BYTES or (limit is not None and size > limit):
+            self.too_large += 1
+            log.warning("MQTT: not sent to %s...: %d bytes, over the broker's limit of %s",
+                        topic[:80], size, limit if limit is not None else "MQTT's topic length")
+            return MQTTErrorCode.MQTT_ERR_PAYLOAD_SIZE
+        return self.client.publish(topic, payload, qos=1, retain=retain).rc
 
     # -- discovery -------------------------------------------------------------------------
 
@@ -170,7 +196,7 @@ class MqttBridge:
         """Publish the discovery document (retained)."""
         if self.config.discovery:
             topic, doc = self.discovery()
-            self.client.publish(topic, _dump(doc), qos=1, retain=True)
+            self._publish(topic, _dump(doc), retain=True)
 
     # -- paho callbacks (network thread) ---------------------------------------------------
 
@@ -182,20 +208,21 @@ class MqttBridge:
             return
         self.connections += 1
         self.failed_attempts = 0
+        self.max_packet_bytes = getattr(properties, "MaximumPacketSize", None)
         log.info("MQTT connected to %s:%d", self.config.host, self.config.port)
-        client.subscribe([(f"{self.base}/cmd/+", 1),
-                          (f"{self.config.discovery_prefix}/status", 1)])
+        client.subscribe([(f"{self.base}/cmd/+",
+                           SubscribeOptions(qos=1, retainAsPublished=True)),
+                          (f"{self.config.discovery_prefix}/status", SubscribeOptions(qos=1))])
         self.send_discovery()
         with self._lock:
-            state = self._state
             pending = list(self._pending)
             self._pending.clear()
-        if state is not None:
-            client.publish(self.state_topic, _dump(state), qos=1, retain=True)
-        client.publish(self.availability_topic, "online", qos=1, retain=True)
-        for topic, payload in pending:
-            client.publish(topic, payload, qos=1)
-        self.connected.set()
+            if self._state is not None:
+                self._publish(self.state_topic, _dump(self._state), retain=True)
+            self._publish(self.availability_topic, "online", retain=True)
+            for topic, payload in pending:
+                self._publish(topic, payload)
+            self.connected.set()
 
     def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
         self.failed_attempts += 1
@@ -234,6 +261,14 @@ def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
     (which costs about 40 ms against a delayed ACK)."""
     with contextlib.suppress(AttributeError, OSError):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+def _packet_bytes(topic: str, payload: str) -> int:
+    """The size of a qos 1 PUBLISH of `payload` on `topic` (MQTT 5, no properties)."""
+    remaining = 2 + len(topic.encode()) + 2 + 1 + len(payload.encode())
+    length_bytes = 1 if remaining < 128 else 2 if remaining < 16_384 else \
+        3 if remaining < 2_097_152 else 4
+    return 1 + length_bytes + remaining
 
 
 def _dump(doc: dict[str, Any]) -> str:
