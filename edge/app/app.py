@@ -151,9 +151,13 @@ class GardenApp:
         else:
             self.machinery.on_tool_change(self.tool_keeper.on_change)
             mounted = await self.tool_keeper.restore()
-            self.machine.to(AppState.IDLE, "hardware up")
-            if mounted not in (None, "?"):  # left there by the last run: back to the rack
-                self._begin(self.tool_keeper.put_back("a restart found it on the UTM"))
+            if self.machine.state == AppState.STARTING:  # not e-stopped meanwhile (retained)
+                self.machine.to(AppState.IDLE, "hardware up")
+                if mounted not in (None, "?"):  # left there by the last run: back to the rack
+                    self._begin(self.tool_keeper.put_back("a restart found it on the UTM"))
+            else:
+                log.warning("%s during the start: it holds until unlock",
+                            self.machine.state.value)
         self._tasks = [asyncio.create_task(self.schedule_runner.run(), name="scheduler"),
                        asyncio.create_task(self._health(), name="health")]
 
@@ -399,7 +403,11 @@ class GardenApp:
 
     def _enter_estop(self, reason: str) -> None:
         self._resume.set()
-        if self.machine.state not in (AppState.STOPPING, AppState.NOT_COMMISSIONED):
+        state = self.machine.state
+        # a machine not commissioned opens nothing: it stays not-commissioned
+        uncommissioned = state == AppState.NOT_COMMISSIONED or (
+            state == AppState.STARTING and bool(self.machine.missing))
+        if state != AppState.STOPPING and not uncommissioned:
             self.machine.to(AppState.ESTOPPED, reason)
         self._cancel_action()
 

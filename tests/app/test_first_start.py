@@ -173,3 +173,22 @@ async def test_a_restart_returns_the_tool_the_journal_mounted(tmp_path: Path, br
         assert app.journal.last_mount() == ("unmounted", "rotary_y")
     finally:
         await app.stop("test over")
+
+
+async def test_an_estop_during_the_start_holds(tmp_path: Path, broker: Broker) -> None:
+    config = make_config(tmp_path / "data", broker.port)
+    app = await build_app(config, clock=SimClock(local(31, 12), rate=0.0))
+    restore = app.tool_keeper.restore
+
+    async def estop_then_restore() -> str | None:  # a retained e-stop at the first subscription
+        app.estop("cmd/estop (retained)")
+        return await restore()
+
+    app.tool_keeper.restore = estop_then_restore  # type: ignore[method-assign]
+    try:
+        await app.start()
+        assert app.machine.state == AppState.ESTOPPED  # not undone by "hardware up"
+        assert app.machinery.link.estop_latched
+        assert (await app.unlock())["ok"] and app.machine.state == AppState.IDLE
+    finally:
+        await app.stop("test over")
