@@ -12,6 +12,11 @@ see `config.ToolSlot`):
 A failed verification raises ToolMountError (the gantry is left at the safe height) and
 the mounted tool becomes unknown until `identify()` or a successful (un)mount.
 
+A mount or unmount cut short (the link lost mid-move, a board reset, a stall) leaves the
+mounted tool unknown too, but not unknowable: the tool it was moving (`in_transit`) is the
+only one that can be on the UTM, so `identify()` takes it for that one when the pin sees
+a tool, and for none when it does not.
+
 `on_change(event, tool)`, when set, is awaited before a mount or an unmount moves
 ("mounting", "unmounting") and when what is on the UTM is settled ("mounted",
 "unmounted", "identified", "named"; tool None for none): the service journals it, so
@@ -42,6 +47,7 @@ class ToolRack:
         self.slots = dict(slots)
         self.verification_pin = verification_pin
         self.mounted: str | None = UNKNOWN
+        self.in_transit: str | None = None  # the tool of a mount / unmount under way
         self.on_change: Callable[[str, str | None], Awaitable[None]] | None = None
 
     async def _tell(self, event: str, tool: str | None) -> None:
@@ -71,18 +77,27 @@ class ToolRack:
         return await self.gantry.read_pin(self.verification_pin) == 0
 
     async def identify(self, assumed: str | None = None) -> str | None:
-        """Settle what is mounted: None when the pin sees no tool; `assumed` when it sees one.
+        """Settle what is mounted: None when the pin sees no tool; `assumed` when it sees one
+        (by default the tool of a mount or unmount that was cut short, see the module
+        docstring).
 
         ToolMountError when a tool is present and `assumed` is None (which one is unknown:
         return it to its slot by hand, or say which it is).
         """
+        cut_short = self.in_transit if self.mounted == UNKNOWN else None
+        if assumed is None:
+            assumed = cut_short
         if assumed is not None:
             self.slot(assumed)
         present = await self.tool_present()
+        self.in_transit = None
         if not present:
             self.mounted = None
             await self._tell("identified", None)
         elif assumed is not None:
+            if assumed == cut_short:
+                log.warning("a mount or unmount of %s was cut short and the verification "
+                            "pin sees a tool: it can only be %s", assumed, assumed)
             self.mounted = assumed
             await self._tell("identified", assumed)
         else:
@@ -106,7 +121,7 @@ class ToolRack:
         if name is not None and not present:
             raise ToolMountError(f"pin {self.verification_pin} reads 1: no tool is on the "
                                  f"UTM, so it is not {name}")
-        self.mounted = name
+        self.mounted, self.in_transit = name, None
         log.info("the operator says the UTM holds %s", name or "nothing")
         await self._tell("named", name)
         return name
@@ -139,12 +154,14 @@ class ToolRack:
                                  f"(pin {self.verification_pin} reads 0)")
         log.info("mounting %s from (%.0f, %.0f, %.0f) mm", name, slot.x_mm, slot.y_mm, slot.z_mm)
         await self._tell("mounting", name)
-        self.mounted = UNKNOWN
+        self.mounted, self.in_transit = UNKNOWN, name
         await self.motion.travel_xy(slot.x_mm, slot.y_mm)
         await self.motion.move_z(slot.z_mm, slot.speed_pct)
         await self.motion.rack_slide(slot.pull_out_dx_mm, slot.pull_out_dy_mm, slot.speed_pct)
         await self.motion.raise_to_safe()
-        if not await self.tool_present():
+        present = await self.tool_present()
+        self.in_transit = None
+        if not present:
             self.mounted = None
             await self._tell("unmounted", name)
             raise ToolMountError(
@@ -165,13 +182,15 @@ class ToolRack:
         slot = self.slot(name)
         log.info("returning %s to (%.0f, %.0f, %.0f) mm", name, slot.x_mm, slot.y_mm, slot.z_mm)
         await self._tell("unmounting", name)
-        self.mounted = UNKNOWN
+        self.mounted, self.in_transit = UNKNOWN, name
         await self.motion.travel_xy(slot.x_mm + slot.pull_out_dx_mm,
                                     slot.y_mm + slot.pull_out_dy_mm)
         await self.motion.move_z(slot.z_mm, slot.speed_pct)
         await self.motion.rack_slide(-slot.pull_out_dx_mm, -slot.pull_out_dy_mm, slot.speed_pct)
         await self.motion.raise_to_safe()
-        if await self.tool_present():
+        present = await self.tool_present()
+        self.in_transit = None
+        if present:
             self.mounted = name
             await self._tell("mounted", name)
             raise ToolMountError(

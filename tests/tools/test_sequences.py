@@ -230,6 +230,29 @@ async def test_a_failed_mount_verification_stops_with_a_clear_error(rig: Rig) ->
     assert rig.emulator.position_mm[2] == 0.0  # left at the safe height
 
 
+@pytest.mark.parametrize("slide_out", [True, False], ids=["tool out", "tool still in"])
+async def test_a_link_lost_mid_mount_knows_the_tool_once_it_is_back(rig: Rig,
+                                                                     slide_out: bool) -> None:
+    """The USB cable out during a mount: the tool on the UTM afterwards can only be the
+    one that was being mounted (or none), so the next sequence goes on unattended."""
+    from drivers.farmbot.link import LinkState
+
+    tools = await rig.toolkit(mounted=None)
+    moving = "G00 X80 Y400 Z-60" if slide_out else "G00 X20 Y400 Z-60"  # slide / lower
+    task = asyncio.create_task(tools.prune((40.0, 60.0), (40.0, 70.0), "rotary"))
+    await wait_until(lambda: any(line.startswith(moving) for line in rig.emulator.received))
+    rig.server.unplug()  # the board finishes the move it has
+    with pytest.raises(SequenceFailed):
+        await task
+    assert tools.rack.mounted == "?"
+    await rig.server.replug()
+    await wait_until(lambda: rig.link.state == LinkState.READY and rig.link.position_known)
+    record = await tools.prune((40.0, 60.0), (40.0, 70.0), "rotary")
+    assert record.outcome == "done"
+    assert tools.rack.mounted == "rotary_x"
+    assert rig.twin is not None and rig.twin.on_utm == "rotary_x"
+
+
 async def test_travel_is_refused_with_the_shears_vertical(rig: Rig) -> None:
     tools = await rig.toolkit(mounted=None)
     await tools.shears.tilt_to_cut()
