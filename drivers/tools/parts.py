@@ -161,6 +161,15 @@ class RotaryPruner:
                 log.error("motor off after %r failed: %s", exc, safe_exc)
             raise
 
+    async def spinning(self) -> bool:
+        """Whether the motor is on now: a firmware pin is read back (its pin guard, an
+        e-stop or a reset may have switched it off behind this host's back), a GPIO relay
+        is as last switched (its limit timer switches it through this object)."""
+        if isinstance(self.motor, FirmwareSwitch):
+            value = await self.motor.gantry.read_pin(self.motor.pin)
+            return value == (1 if self.motor.active_high else 0)
+        return self.motor.is_on
+
     async def make_safe(self) -> None:
         """Motor off."""
         if self.limit is not None:

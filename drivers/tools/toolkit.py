@@ -543,8 +543,17 @@ class ToolKit:
             await self.rotary.spin(True)
             await self.pause(config.spin_up_s)
         if z_approach < z_measure_mm:
-            async with steps.step("approach", z_mm=z_approach):
+            async with steps.step("approach", z_mm=z_approach) as detail:
                 await self.motion.move_z(z_approach)
+                # a long wait on the way (a lost reply) may have outlasted the motor's pin
+                # guard: the blade spins when it goes into the canopy, or it does not go
+                if not await self.rotary.spinning():
+                    log.warning("the rotary motor stopped before the cut (its pin guard, "
+                                "motor_max_on_s %.0f s?): on again above the canopy",
+                                config.motor_max_on_s)
+                    detail["motor_restarted"] = True
+                    await self.rotary.spin(True)
+                    await self.pause(config.spin_up_s)
         async with steps.step("lower", z_mm=z_cut_mm):
             await self.motion.move_z(z_cut_mm, config.cut_speed_pct)
         async with steps.step("raise", z_mm=self.motion.z_safe_mm):

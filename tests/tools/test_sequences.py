@@ -17,7 +17,7 @@ from drivers.tools.errors import (
     TravelRefused,
 )
 
-from .conftest import LIMITS, TIME_SCALE, Rig, fast_config, wait_until
+from .conftest import LIMITS, TIME_SCALE, Rig, fast_config, untagged, wait_until
 
 MOTOR, VALVE, CLOSER, ANGLE, TILT = 48, 8, 5, 11, 6
 
@@ -143,6 +143,36 @@ async def test_unknown_tool_half_and_points_are_refused_before_anything_moves(ri
     with pytest.raises(ToolConfigError, match="more than valve_max_open_s"):
         await tools.irrigate([(10, 10)], dose_ml=10_000)
     assert rig.sent_since(mark) == []
+
+
+async def test_a_motor_its_pin_guard_stopped_spins_again_before_the_cut(rig: Rig) -> None:
+    """A long wait on the way down (a lost reply) outlasted the motor's pin guard: the
+    blade is switched on again above the canopy, so it never goes in standing still."""
+    from drivers.farmbot.pins import ValueMode
+    from drivers.tools.records import STEP_HOOK
+
+    tools = await rig.toolkit()
+
+    async def guard_trips(step: str, phase: str, ok: bool | None, detail: dict) -> None:
+        if step == "approach" and phase == "start":  # the guard ends it during the approach
+            rig.emulator.pins.write(MOTOR, 0, ValueMode.DIGITAL, "pin_guard",
+                                    rig.emulator.now_s())
+
+    token = STEP_HOOK.set(guard_trips)
+    try:
+        record = await tools.prune((40.0, 60.0), (52.0, 60.0), "rotary")
+    finally:
+        STEP_HOOK.reset(token)
+    assert record.outcome == "done"
+    approach = next(s for s in record.steps if s.name == "approach")
+    assert approach.detail.get("motor_restarted") is True
+    values = rig.pin_values(MOTOR)
+    guard = values.index((0, "pin_guard"))
+    assert values[guard - 1] == values[guard + 1] == (1, "command")  # on, tripped, on again
+    lowered = f"G00 X670 Y600 Z{record.z_cut_mm:g}"
+    sent = untagged(rig.emulator.received)
+    assert sent.index(lowered) > max(n for n, line in enumerate(sent)
+                                     if line == "F41 P48 V1 M0")
 
 
 async def test_a_stall_mid_cut_turns_the_motor_off_and_stows_the_shears(rig: Rig) -> None:
