@@ -29,8 +29,10 @@ and a move or a homing is waited for as long as the firmware keeps reporting on 
 homing within `homing_timeout_s`). `R03` codes raise typed errors (errors.py). When a
 reply is lost, a move is never sent again: the position is queried and decides; reads and
 idempotent writes are sent once more after a probe. An echo that differs from the line
-sent fails the command (EchoMismatch); for a motion command the link sends `E` at once,
-since the firmware may be moving somewhere else. When the link gives up on a command that
+sent fails the command (EchoMismatch); for a motion or an output command (pin write,
+pulse, servo), sent or read, the link sends `E` at once, since the firmware may be moving
+somewhere else or driving an output it was not told to (a motor-off write read as
+motor-on); the e-stop zeroes every pin the firmware wrote. When the link gives up on a command that
 is still running it first stops the firmware (`E`, then `@`) and waits to see it stop
 (GaveUp); a firmware that answers nothing any more gets no further command on that port.
 
@@ -115,6 +117,7 @@ log = logging.getLogger(__name__)
 trace = logging.getLogger("drivers.farmbot.trace")
 
 MOTION_CODES = frozenset({"G00", "G28", "F11", "F12", "F13", "F14", "F15", "F16"})
+OUTPUT_CODES = frozenset({"F41", "F44", "F61"})  # they drive a pin or a servo
 HOMING_CODES = frozenset({"F11", "F12", "F13", "F14", "F15", "F16"})
 WRITABLE_PINS = range(1, 53)  # the firmware's F41 / F44 write pins 1-52 only
 MAX_DEAF_S = 0.05  # no command may leave the firmware deaf to E longer (real time)
@@ -1120,11 +1123,12 @@ class FarmbotLink:
             tx.deadline = now  # no need to wait longer for a reply that was lost
 
     def _echo_mismatch(self, tx: _Transaction, echoed: str) -> None:
-        """The firmware read another line than the one sent: stop it if it may move."""
+        """The firmware read another line than the one sent: stop it if it may move or
+        drive an output (a misread write may have switched a blade or a valve on)."""
         self.stats.echo_mismatches += 1
-        motion = tx.line.split(" ", 1)[0] in MOTION_CODES or echoed[:3] in MOTION_CODES
+        acting = MOTION_CODES | OUTPUT_CODES
         message = f"the firmware read {echoed!r} instead of {tx.line!r}"
-        if motion:
+        if tx.line.split(" ", 1)[0] in acting or echoed[:3] in acting:
             log.error("%s: emergency stop", message)
             with contextlib.suppress(LinkLost):
                 self.emergency_stop(cause="echo mismatch")

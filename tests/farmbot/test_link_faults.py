@@ -106,6 +106,20 @@ async def test_a_move_the_firmware_misread_is_e_stopped_at_once(bench: Bench) ->
     assert link.stats.echo_mismatches == 1
 
 
+async def test_an_output_write_the_firmware_misread_is_e_stopped_at_once(bench: Bench) -> None:
+    """Line noise turns a motor-off write into motor-on: the link e-stops the firmware,
+    which zeroes the pin again, instead of leaving the blade spinning."""
+    link = await bench.link(home_at_start=())
+    await link.write_pin(48, 1)
+    bench.emulator.faults.corrupt_input("P48 V0", "P48 V1")
+    with pytest.raises(EchoMismatch, match="e-stopped"):
+        await link.write_pin(48, 0)
+    assert link.state is LinkState.ESTOPPED and link.estop_cause == "echo mismatch"
+    await wait_for(lambda: link.estop_confirmed)
+    assert bench.emulator.pins.value(48) == 0
+    assert link.stats.echo_mismatches == 1
+
+
 async def test_a_query_the_firmware_misread_fails_and_is_not_repeated(bench: Bench) -> None:
     link = await bench.link(home_at_start=())
     bench.emulator.faults.corrupt_input("P71 ", "P72 ")
