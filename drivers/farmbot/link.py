@@ -311,6 +311,7 @@ class FarmbotLink:
         self._estop_cause: str | None = None
         self._estop_generation = 0
         self._estop_task: asyncio.Task[None] | None = None
+        self._unlocking = False  # F09 under way: no E to hold the e-stop meanwhile
         self._dead_session: int | None = None  # unresponsive: no command on this port
         self._supervisor: asyncio.Task[None] | None = None
         self._was_ready = False
@@ -506,8 +507,8 @@ class FarmbotLink:
             tries += 1
             started = loop.time()
             async with self._lock:
-                if self._estop_confirmed or not self._estop_latched:
-                    return
+                if self._estop_confirmed or not self._estop_latched or self._unlocking:
+                    return  # (an unlock that fails holds the e-stop again)
                 self._write_raw(b"E")
                 answered = False
                 try:
@@ -534,9 +535,20 @@ class FarmbotLink:
         If emergency_stop() is called while this waits, the e-stop wins: EmergencyStopped.
         """
         generation = self._estop_generation
-        await self._run(Command("F09"), kind="write")
+        # while F09 is under way, an e-stop not confirmed yet is not held with more E's
+        # (one written after F09 would e-stop the firmware again); a new one still wins
+        self._unlocking = True
+        try:
+            await self._run(Command("F09"), kind="write")
+        except BaseException:
+            if self._estop_latched:
+                self._enforce_estop()
+            raise
+        finally:
+            self._unlocking = False
         if generation != self._estop_generation:
             self._write_raw(b"E")
+            self._enforce_estop()
             raise EmergencyStopped("an e-stop came while unlocking: still e-stopped", code=1)
         self._estop_latched = False
         self._estop_confirmed = False
@@ -1177,7 +1189,8 @@ class FarmbotLink:
     def _estop_after_command(self, tx: _Transaction, code: int) -> None:
         """A command ended (or was refused): the firmware reads its input again, so an e-stop
         that is not confirmed yet gets its `E` now (one sent meanwhile may have been lost)."""
-        if self._estop_latched and not self._estop_confirmed and code != R_ESTOPPED:
+        if (self._estop_latched and not self._estop_confirmed and code != R_ESTOPPED
+                and not (self._unlocking and tx.code == "F09")):
             trace.debug("e-stop not confirmed: E again after %s", tx.line)
             self._write_raw(b"E")
 

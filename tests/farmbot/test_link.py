@@ -150,6 +150,24 @@ async def test_emergency_stop_while_idle(bench: Bench) -> None:
     assert not bench.emulator.estopped
 
 
+async def test_unlock_before_the_e_stop_is_confirmed_leaves_it_unlocked(bench: Bench) -> None:
+    """The e-stop's R87 has not come yet (lost here; after a replug the firmware answers
+    the commands an e-stop allows without one): the unlock clears it for good, no `E`
+    sent to hold it lands after the F09."""
+    link = await bench.link(home_at_start=())
+    bench.emulator.faults.drop_reply(87, count=10_000)
+    link.emergency_stop()
+    await wait_for(lambda: bench.emulator.estopped)
+    await asyncio.sleep(0.05)  # the holder of the e-stop probes, and hears nothing
+    assert not link.estop_confirmed
+    await link.unlock()
+    await link.read_version()  # anything written after the F09 has been read by now
+    bench.emulator.faults.clear()
+    assert not bench.emulator.estopped
+    assert link.state is LinkState.READY
+    await link.find_home("z")
+
+
 async def test_an_e_stop_during_unlock_wins(bench: Bench) -> None:
     link = await bench.link(home_at_start=())
     link.emergency_stop()
