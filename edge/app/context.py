@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Awaitable
 from typing import TYPE_CHECKING, Protocol, TypeVar
 
-from drivers.farmbot.errors import LinkLost
+from drivers.farmbot.errors import EchoMismatch, GaveUp, LinkLost, ReplyLost
 from edge.app.clock import Clock
 from edge.app.config import AppConfig
 from edge.app.hardware import Machinery
@@ -62,12 +62,19 @@ class Paused(Exception):
     """The current tool step was aborted by a pause."""
 
 
+# what the wire did, not the machine: the link gone (a USB blip, a board reset), a reply
+# lost, a line the firmware misread, a command the link gave up on (it e-stopped the
+# firmware itself, and the next action's wait for the link lifts that e-stop)
+WIRE_FAILURES = (LinkLost, ReplyLost, EchoMismatch, GaveUp)
+
+
 def link_failed(exc: BaseException) -> bool:
-    """Whether `exc` (or what caused it) is the FarmBot link going away (a USB blip, a
-    board reset): an action that met it may be tried again once the link is back."""
+    """Whether `exc` (or what caused it) is the FarmBot link failing (WIRE_FAILURES), not
+    the machine (a stall, an axis timeout, a refused mount): an action that met it may be
+    tried again once the link is ready."""
     seen: BaseException | None = exc
     while seen is not None:
-        if isinstance(seen, LinkLost):
+        if isinstance(seen, WIRE_FAILURES):
             return True
         seen = seen.__cause__ or seen.__context__
     return False

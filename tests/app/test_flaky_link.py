@@ -99,3 +99,19 @@ async def test_unlock_right_after_a_link_fault_waits_for_the_link(make_app,
     await server.replug()
     await probe.wait_for("cmd/unlock/result", result("unlock", "done"), timeout_s=60)
     assert app.machine.state == AppState.IDLE
+
+
+async def test_a_command_the_link_gave_up_on_is_tried_again(make_app) -> None:
+    """A pin read the board takes far too long over: the link gives up on it (and e-stops
+    the firmware itself); no water was given yet, so the dose is tried once more after the
+    link is ready again, and given once."""
+    app = await make_app(local(31, 12))
+    emulator = app.machinery.emulator
+    emulator.faults.slow_command("F42", 400.0)  # the mount's verification read
+    outcome = await app.run_action(app.irrigate(31, ["kale_1"], 50.0, manual=True))
+    assert outcome["watered"] == ["kale_1"] and not outcome["failed"]
+    assert list(_doses(app)) == ["kale_1"]
+    opened = [w for w in app.journal.rows("errors") if "gave up" in w["message"]
+              or "no reply" in w["message"]]
+    assert opened, "the give-up was recorded"
+    assert app.machine.state == AppState.IDLE
