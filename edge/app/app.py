@@ -17,10 +17,11 @@ an idempotency key in the journal (`c<cycle>/d<day>/<plant>/<action>`), recorded
 before the hardware moves and `done` / `failed` / `cancelled` when it ends, so that a
 restart runs neither a finished cut nor a finished dose again. A cut journals each step as
 it starts and ends: one the service died during (`interrupted`) is cut again only if the
-blade never reached the leaf, or the on-board camera shows the leaf still there; a dose it
-died during is not given again (the plant may have had it: over-watering is the worse
-error) and stays recorded as interrupted. The tool goes back to its rack at the end of
-each session and on stop; after a restart, the tool the journal last mounted is put back.
+blade never reached the leaf, or the on-board camera shows the leaf still there; a dose
+whose valve may have opened is not given again (the plant may have had it: over-watering
+is the worse error), one that stopped before its valve could open is given. The tool
+goes back to its rack at the end of each session and on stop; after a restart, the tool
+the journal last mounted is put back.
 
 Pause: the tool step in progress is aborted safely (the tool sequence's own recovery: motor
 off, valve closed, shears stowed, tool raised), and the session resumes at that plant

@@ -1,17 +1,26 @@
 """Irrigation: each plant its dose, one plant at a time along a short path, each dose
-journaled before and after (a restart never gives a finished dose again)."""
+journaled before and after, and each step of its sequence as it starts and ends (in the
+journal's `cut_steps`, under the dose's key). A restart never gives a finished dose
+again, nor one whose valve may have opened (its `dose` step started: the plant may have
+had part of it, and over-watering is the worse error); a dose the service died, was
+stopped or failed before its valve could open is given."""
 
 from __future__ import annotations
 
 import asyncio
+import functools
+import json
 from typing import Any
 
 from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
+from drivers.tools.records import STEP_HOOK
 from drivers.tools.toolkit import short_path
 from edge.app.context import GardenContext, Paused, link_failed
 from edge.app.journal import action_key, manual_stamp
 from edge.app.machine import AppState
+
+DOSE_PLAN_STEP = "dose plan"  # journaled before an attempt's sequence: what it gives
 
 
 class IrrigationJob:
@@ -42,7 +51,8 @@ class IrrigationJob:
             key = action_key(garden.cycle, day, plant.id, name)
             status = await journal.run(journal.journal.plan, key, garden.cycle, day, plant.id,
                                        name, {"dose_ml": dose})
-            if status in ("done", "interrupted"):
+            if status == "done" or (status != "planned"
+                                    and await self._valve_may_have_opened(key, status)):
                 skipped.append(plant.id)
                 continue
             link_retries = 0
@@ -50,10 +60,18 @@ class IrrigationJob:
                 await garden.checkpoint()
                 report.set_action("irrigating", plant.id)
                 await journal.run(journal.journal.start, key)
+                attempt = await self._journal_attempt(day, key, plant.id, dose)
+                token = STEP_HOOK.set(functools.partial(self._journal_step, day, key, attempt))
                 try:
                     record = await garden.tool_step(garden.machinery.irrigate(
                         {plant.id: plant.seed_cm}, dose, half=half))
                 except Paused:
+                    if await self._valve_may_have_opened(key, "cancelled"):
+                        await journal.run(journal.journal.finish, key, "interrupted",
+                                          error="paused while the valve may have been open: "
+                                                "not given again")
+                        skipped.append(plant.id)
+                        break
                     await journal.run(journal.journal.finish, key, "cancelled", error="paused")
                     continue
                 except asyncio.CancelledError:
@@ -72,6 +90,8 @@ class IrrigationJob:
                     else:
                         failed.append(plant.id)
                     break
+                finally:
+                    STEP_HOOK.reset(token)
                 ml = sum(d.dose_ml for d in record.doses)
                 await journal.run(journal.journal.finish, key, "done", record.to_dict())
                 await journal.run(journal.journal.save_dose, key, garden.cycle, day, plant.id, ml)
@@ -82,6 +102,38 @@ class IrrigationJob:
         return {"ok": not failed, "day": day, "watered": given, "skipped": skipped,
                 "failed": failed, "dose_ml": dose,
                 **({"reason": f"irrigation failed for {failed}"} if failed else {})}
+
+    async def _valve_may_have_opened(self, key: str, status: str) -> bool:
+        """Whether an earlier attempt at dose `key` (journaled `status`: interrupted by a
+        stop of the service, cancelled, failed) may have opened the valve: its `dose` step
+        started (journaled as it started, or in the record of a sequence that failed).
+        Without journaled steps (a journal older than them) an interrupted dose counts as
+        opened, as it always did."""
+        journal = self.garden.journal_thread
+        row = await journal.run(journal.journal.action, key)
+        recorded = (row.result or {}).get("steps") if row is not None else None
+        if any(isinstance(s, dict) and s.get("name") == "dose" for s in recorded or ()):
+            return True
+        steps = await journal.run(journal.journal.cut_steps, key)
+        if not steps:
+            return status == "interrupted"
+        return any(r["step"] == "dose" for r in steps)
+
+    async def _journal_attempt(self, day: int, key: str, plant: str, dose_ml: float) -> int:
+        """A new attempt at dose `key`, journaled before anything moves; its number."""
+        journal = self.garden.journal_thread
+        earlier = await journal.run(journal.journal.cut_steps, key)
+        attempt = 1 + max((int(r["attempt"]) for r in earlier), default=0)
+        await self._journal_step(day, key, attempt, DOSE_PLAN_STEP, "start", None,
+                                 {"plant": plant, "dose_ml": dose_ml})
+        return attempt
+
+    async def _journal_step(self, day: int, key: str, attempt: int, step: str, phase: str,
+                            ok: bool | None, detail: dict[str, Any]) -> None:
+        """A step of the irrigation sequence as it starts and ends (its STEP_HOOK)."""
+        journal = self.garden.journal_thread
+        await journal.run(journal.journal.record_cut_step, key, self.garden.cycle, day,
+                          attempt, step, phase, ok, json.loads(json.dumps(detail, default=str)))
 
     async def _after_failure(self, day: int, plant: str, key: str, exc: Exception) -> str:
         """A dose whose sequence failed, journaled as what happened: "given" (the dose step

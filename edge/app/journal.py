@@ -12,8 +12,9 @@ Tables (times are UTC ISO 8601 strings; JSON columns hold the records as data):
     doses      water given, per plant and day, mL
     errors     every error the service recorded (where, message)
     images     every capture: path, status (ok / refused) and reason
-    cut_steps  each step of each attempt at a cut, as it starts and ends (how far a cut
-               got when the service died: a restart cuts again only what was not cut)
+    cut_steps  each step of each attempt at a cut or a dose, as it starts and ends (how
+               far it got when the service died: a restart cuts again only what was not
+               cut, and gives only a dose whose valve never opened)
     mounts     every mount and unmount of a tool, as it starts and ends (which tool is on
                the UTM after a restart)
 

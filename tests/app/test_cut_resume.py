@@ -209,3 +209,52 @@ async def test_a_dose_the_link_stopped_before_any_water_is_tried_again(garden: G
         [_step("mount nozzle"), _step("travel", ok=False)], LinkLost("USB"), 0.0)
     result = await IrrigationJob(garden).irrigate(2, ["kale_1"], 150.0)
     assert result["watered"] == ["kale_1"] and garden.machinery.calls == 2
+
+
+def _dose_attempt(garden: Garden, steps: list[str], status: str = "interrupted") -> str:
+    """An earlier attempt at kale_1's dose of day 2 that journaled `steps` as started and
+    then ended `status` (interrupted: the service died)."""
+    key = action_key(1, 2, "kale_1", "irrigate")
+    garden.journal.plan(key, 1, 2, "kale_1", "irrigate", {"dose_ml": 150.0})
+    garden.journal.start(key)
+    for step in ["dose plan", *steps]:
+        garden.journal.record_cut_step(key, 1, 2, 1, step, "start")
+    if status == "interrupted":
+        garden.journal.mark_interrupted()
+    else:
+        garden.journal.finish(key, status, error="e-stopped")
+    return key
+
+
+async def test_a_dose_the_service_died_before_its_valve_opened_is_given(garden: Garden) -> None:
+    from edge.app.irrigation import IrrigationJob
+
+    _dose_attempt(garden, ["mount nozzle", "travel"])  # kill -9 on the way to the plant
+    result = await IrrigationJob(garden).irrigate(2, ["kale_1"], 150.0)
+    assert result["watered"] == ["kale_1"]
+    assert [r["dose_ml"] for r in garden.journal.rows("doses")] == [150.0]
+
+
+@pytest.mark.parametrize("status", ["interrupted", "cancelled"])
+async def test_a_dose_whose_valve_may_have_opened_is_never_given_again(garden: Garden,
+                                                                       status: str) -> None:
+    """Killed (interrupted) or e-stopped (cancelled) once the dose step had started: the
+    plant may have had its water."""
+    from edge.app.irrigation import IrrigationJob
+
+    _dose_attempt(garden, ["mount nozzle", "travel", "dose"], status)
+    result = await IrrigationJob(garden).irrigate(2, ["kale_1"], 150.0)
+    assert result["skipped"] == ["kale_1"] and garden.machinery.doses == []
+    assert garden.journal.rows("doses") == []
+
+
+async def test_an_interrupted_dose_without_journaled_steps_is_not_given(garden: Garden) -> None:
+    """A journal from before the dose steps were journaled: as it always was."""
+    from edge.app.irrigation import IrrigationJob
+
+    key = action_key(1, 2, "kale_1", "irrigate")
+    garden.journal.plan(key, 1, 2, "kale_1", "irrigate", {"dose_ml": 150.0})
+    garden.journal.start(key)
+    garden.journal.mark_interrupted()
+    result = await IrrigationJob(garden).irrigate(2, ["kale_1"], 150.0)
+    assert result["skipped"] == ["kale_1"] and garden.machinery.doses == []
