@@ -11,7 +11,14 @@ from __future__ import annotations
 from collections.abc import Awaitable
 from typing import TYPE_CHECKING, Protocol, TypeVar
 
-from drivers.farmbot.errors import EchoMismatch, GaveUp, LinkLost, ReplyLost
+from drivers.farmbot.errors import (
+    AxisStalled,
+    EchoMismatch,
+    FirmwareTimeout,
+    GaveUp,
+    LinkLost,
+    ReplyLost,
+)
 from edge.app.clock import Clock
 from edge.app.config import AppConfig
 from edge.app.hardware import Machinery
@@ -80,4 +87,21 @@ def link_failed(exc: BaseException) -> bool:
     return False
 
 
-__all__ = ["GardenContext", "Paused", "link_failed"]
+# a motion that did not complete: the firmware does not retry an axis timeout itself, and a
+# branch in the way or a cold motor is often gone on the next try
+MOTION_FAILURES = (FirmwareTimeout, AxisStalled)
+
+
+def worth_another_try(exc: BaseException) -> bool:
+    """Whether an action that failed with `exc` before its blade or water reached the plant
+    may be tried once more: the link failed (link_failed), or an axis timed out or stalled
+    on the way. A refused mount, a bad configuration or an e-stop is not tried again."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, MOTION_FAILURES):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return link_failed(exc)
+
+
+__all__ = ["GardenContext", "Paused", "link_failed", "worth_another_try"]

@@ -16,7 +16,7 @@ from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
 from drivers.tools.records import STEP_HOOK
 from drivers.tools.toolkit import short_path
-from edge.app.context import GardenContext, Paused, link_failed
+from edge.app.context import GardenContext, Paused, worth_another_try
 from edge.app.journal import action_key, manual_stamp
 from edge.app.machine import AppState
 
@@ -55,7 +55,7 @@ class IrrigationJob:
                                     and await self._valve_may_have_opened(key, status)):
                 skipped.append(plant.id)
                 continue
-            link_retries = 0
+            retries = 0
             while True:
                 await garden.checkpoint()
                 report.set_action("irrigating", plant.id)
@@ -80,8 +80,8 @@ class IrrigationJob:
                     raise
                 except (SequenceFailed, ToolError, FarmbotError) as exc:
                     outcome = await self._after_failure(day, plant.id, key, exc)
-                    if outcome == "retry" and link_retries < 1:
-                        link_retries += 1  # no water was given: the next try waits for the link
+                    if outcome == "retry" and retries < 1:
+                        retries += 1  # no water was given: the next try waits for the link
                         continue
                     if outcome == "given":
                         given.append(plant.id)
@@ -139,7 +139,7 @@ class IrrigationJob:
         """A dose whose sequence failed, journaled as what happened: "given" (the dose step
         finished: the plant had its water, whatever failed after), "partly" (the valve was
         open when it failed: not given again, recorded interrupted), "retry" (no water yet,
-        and the link failed), or "failed"."""
+        and the link or a motion failed: worth_another_try), or "failed"."""
         garden = self.garden
         journal = garden.journal_thread
         record = exc.record if isinstance(exc, SequenceFailed) else None
@@ -161,4 +161,4 @@ class IrrigationJob:
             return "partly"
         await journal.run(journal.journal.finish, key, "failed", result, str(exc))
         garden.report.error("irrigation", f"{plant}: {exc}", day)
-        return "retry" if link_failed(exc) else "failed"
+        return "retry" if worth_another_try(exc) else "failed"

@@ -20,7 +20,7 @@ from drivers.camera import CameraError, CameraSource
 from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
 from drivers.tools.records import STEP_HOOK
-from edge.app.context import GardenContext, Paused, link_failed
+from edge.app.context import GardenContext, Paused, worth_another_try
 from edge.app.cut_progress import (
     CUT_POINT_STEP,
     events_of_record,
@@ -143,7 +143,7 @@ class PruneSession:
         journal = garden.journal_thread
         report = garden.report
         half = garden.config.garden.half
-        link_retries = 0
+        retries = 0
         while True:
             await garden.checkpoint()
             report.set_action("pruning", cut.plant)
@@ -183,8 +183,8 @@ class PruneSession:
                 raise
             except (SequenceFailed, ToolError, FarmbotError) as exc:
                 outcome = await self._after_failure(day, cut, key, tool, exc, point_cm, before)
-                if outcome == "retry" and link_retries < 1:
-                    link_retries += 1  # the link came back: the blade never reached the leaf
+                if outcome == "retry" and retries < 1:
+                    retries += 1  # the blade never reached the leaf
                     continue
                 return "done" if outcome == "done" else "failed"
             verified = record.outcome == "done" and any(
@@ -278,7 +278,8 @@ class PruneSession:
                              before: np.ndarray | None) -> str:
         """A cut whose sequence failed: journaled as what happened. "done" when the blade
         went through (whatever failed after), "retry" when it never reached the leaf and
-        the link failed (the next attempt waits for the link), "failed" otherwise."""
+        the link or a motion failed (worth_another_try; the next attempt waits for the
+        link), "failed" otherwise."""
         garden = self.garden
         journal = garden.journal_thread
         record = exc.record if isinstance(exc, SequenceFailed) else None
@@ -302,7 +303,7 @@ class PruneSession:
             await journal.run(journal.journal.save_prune, key, garden.cycle, day, cut.plant,
                               "failed", result)
         garden.report.error("prune", f"{cut.plant}: {exc}", day)
-        return "retry" if progress == "none" and link_failed(exc) else "failed"
+        return "retry" if progress == "none" and worth_another_try(exc) else "failed"
     async def _look_at(self, point_cm: tuple[float, float], *,
                        reuse: bool = False) -> np.ndarray | None:
         """An on-board image with the head over `point_cm` (for verifying the cut); None

@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.farmbot.errors import LinkLost
-from drivers.tools.errors import SequenceFailed
+from drivers.farmbot.errors import AxisStalled, FirmwareTimeout, LinkLost
+from drivers.tools.errors import SequenceFailed, ToolError
 from drivers.tools.records import PruneRecord, StepRecord
 from edge.app.cut_progress import progress_of
 from edge.app.journal import action_key
@@ -118,13 +118,13 @@ async def test_a_maybe_cut_is_looked_at_and_cut_again_only_if_the_leaf_is_there(
 class FailingMachinery(FakeMachinery):
     """The cut fails with `error` after the steps `steps` (once; then it works)."""
 
-    def __init__(self, steps: list[StepRecord], error: Exception) -> None:
+    def __init__(self, steps: list[StepRecord], error: Exception, failures: int = 1) -> None:
         super().__init__()
-        self.steps, self.error, self.calls = steps, error, 0
+        self.steps, self.error, self.calls, self.failures = steps, error, 0, failures
 
     async def prune(self, center: Any, point: Any, tool: str, *, half: str) -> PruneRecord:
         self.calls += 1
-        if self.calls > 1:
+        if self.calls > self.failures:
             return await super().prune(center, point, tool, half=half)
         record = PruneRecord(tool, None, half, tuple(center), tuple(point), (0.0, 0.0), "now",
                              1.0, "failed", tuple(self.steps), error=str(self.error))
@@ -158,6 +158,48 @@ async def test_a_link_lost_before_the_blade_reached_the_leaf_is_tried_again(
     assert garden.machinery.calls == 2
 
 
+def _timeout() -> FirmwareTimeout:
+    return FirmwareTimeout("G00 X553 Y374 Z0 Q108 failed: timeout (R03 V2)", code=2,
+                           command="G00 X553 Y374 Z0", axis="x")
+
+
+async def test_an_axis_timeout_before_the_leaf_is_tried_once_more(garden: Garden) -> None:
+    garden.machinery = FailingMachinery(  # type: ignore[assignment]
+        [_step("mount"), _step("travel to measure", ok=False)], _timeout())
+    _plan(garden)
+    result = await _session(garden).run(31)
+    assert result["pruned"] == ["kale_1"] and garden.machinery.calls == 2
+    row = garden.journal.action(KEY)
+    assert row is not None and row.status == "done"
+
+
+async def test_an_axis_that_times_out_again_fails_the_cut(garden: Garden) -> None:
+    garden.machinery = FailingMachinery(  # type: ignore[assignment]
+        [_step("mount"), _step("travel to measure", ok=False)], _timeout(), failures=2)
+    _plan(garden)
+    result = await _session(garden).run(31)
+    assert result["failed"] == ["kale_1"] and garden.machinery.calls == 2
+    row = garden.journal.action(KEY)
+    assert row is not None and row.status == "failed" and "timeout" in (row.error or "")
+
+
+async def test_a_stall_after_the_blade_went_through_is_not_cut_again(garden: Garden) -> None:
+    stall = AxisStalled("stalled on z", code=13, command="G00 X1 Y1 Z0", axis="z")
+    garden.machinery = FailingMachinery(  # type: ignore[assignment]
+        [_step("motor on"), _step("lower"), _step("raise", ok=False)], stall)
+    _plan(garden)
+    result = await _session(garden).run(31)
+    assert result["pruned"] == ["kale_1"] and garden.machinery.calls == 1
+
+
+async def test_a_refused_mount_is_not_tried_again(garden: Garden) -> None:
+    garden.machinery = FailingMachinery(  # type: ignore[assignment]
+        [_step("mount", ok=False)], ToolError("the verification pin says no tool"))
+    _plan(garden)
+    result = await _session(garden).run(31)
+    assert result["failed"] == ["kale_1"] and garden.machinery.calls == 1
+
+
 class FailingNozzle(FakeMachinery):
     """The first dose's sequence fails with `error` after `steps` (with `given` mL)."""
 
@@ -185,6 +227,16 @@ async def test_a_dose_given_before_a_failure_is_journaled_given(garden: Garden) 
         [_step("travel"), _step("dose"), _step("raise", ok=False)], LinkLost("reset"), 150.0)
     result = await IrrigationJob(garden).irrigate(2, ["kale_1"], 150.0)
     assert result["watered"] == ["kale_1"] and garden.machinery.calls == 1
+    assert [r["dose_ml"] for r in garden.journal.rows("doses")] == [150.0]
+
+
+async def test_a_dose_whose_travel_timed_out_is_tried_once_more(garden: Garden) -> None:
+    from edge.app.irrigation import IrrigationJob
+
+    garden.machinery = FailingNozzle(  # type: ignore[assignment]
+        [_step("mount nozzle"), _step("travel", ok=False)], _timeout(), 0.0)
+    result = await IrrigationJob(garden).irrigate(2, ["kale_1"], 150.0)
+    assert result["watered"] == ["kale_1"] and garden.machinery.calls == 2
     assert [r["dose_ml"] for r in garden.journal.rows("doses")] == [150.0]
 
 
