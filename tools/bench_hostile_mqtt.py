@@ -88,6 +88,8 @@ import paho.mqtt.client as mqtt  # noqa: E402
 from paho.mqtt.enums import CallbackAPIVersion  # noqa: E402
 
 from edge.app.commands import MAX_PAYLOAD_BYTES, MODELS  # noqa: E402
+from tools.attack_rig import Message as Received  # noqa: E402
+from tools.attack_rig import free_port  # noqa: E402
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 MOSQUITTO_PASSWD = shutil.which("mosquitto_passwd")
@@ -108,13 +110,6 @@ GIVE_UP_AFTER = 10  # unanswered messages in a row that end a class (the service
 
 
 # -- the broker ------------------------------------------------------------------------------
-
-
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def accepting(port: int) -> bool:
@@ -341,23 +336,6 @@ def tracebacks(text: str) -> int:
 # -- the operator's client -------------------------------------------------------------------
 
 
-@dataclass
-class Received:
-    """One message the operator received: when (time.monotonic()), topic, payload, retain."""
-
-    t: float
-    topic: str
-    payload: bytes
-    retain: bool
-
-    def doc(self) -> Any:
-        """The payload as JSON, or None."""
-        try:
-            return json.loads(self.payload)
-        except ValueError:
-            return None
-
-
 class Operator:
     """A paho client logged in as `user` that records everything under the garden's topics
     (a persistent session: what the service publishes while it is away is kept for it)."""
@@ -451,7 +429,7 @@ class Operator:
         with self.lock:
             for m in reversed(self.messages):
                 if m.topic == f"{BASE}/state":
-                    doc = m.doc()
+                    doc = m.json()
                     return doc.get("state") if isinstance(doc, dict) else None
         return None
 
@@ -465,14 +443,14 @@ def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
 
 def status_of(m: Received | None) -> str | None:
     """A reply's status."""
-    doc = m.doc() if m is not None else None
+    doc = m.json() if m is not None else None
     return doc.get("status") if isinstance(doc, dict) else None
 
 
 def has_status(*statuses: str, cid: str | None = None) -> Callable[[Received], bool]:
     """A test for a reply with one of `statuses` (and id `cid`, if given)."""
     def test(m: Received) -> bool:
-        doc = m.doc()
+        doc = m.json()
         return (isinstance(doc, dict) and doc.get("status") in statuses
                 and (cid is None or doc.get("id") == cid))
     return test
@@ -481,7 +459,7 @@ def has_status(*statuses: str, cid: str | None = None) -> Callable[[Received], b
 def state_is(state: str) -> Callable[[Received], bool]:
     """A test for a state document in `state`."""
     def test(m: Received) -> bool:
-        doc = m.doc()
+        doc = m.json()
         return isinstance(doc, dict) and doc.get("state") == state
     return test
 
@@ -493,7 +471,7 @@ def actions_in(messages: list[Received]) -> Counter[str]:
     for m in messages:
         if m.topic != f"{BASE}/event":
             continue
-        doc = m.doc()
+        doc = m.json()
         if not isinstance(doc, dict):
             continue
         if doc.get("type") in ACTION_EVENTS:
@@ -916,7 +894,7 @@ class Bench:
         reply = self.op.wait_for(f"{cmd('estop')}/result", mark, 5,
                                  has_status("done", cid=f"check-{tag}"))
         stopped = self.op.wait_for(f"{BASE}/state", mark, 5, state_is("e-stopped"))
-        ms = (reply.t - t0) * 1000 if reply is not None else None
+        ms = (reply.at_s - t0) * 1000 if reply is not None else None
         if reply is None or stopped is None:
             return False, ms, "no e-stop reply" if reply is None else "state not e-stopped"
         return self.unlock(tag), ms, ""
@@ -1053,7 +1031,7 @@ class Bench:
         online = self.op.wait_for(f"{BASE}/availability", mark, 90,
                                   lambda m: m.payload == b"online")
         settled = self.op.wait_for(f"{BASE}/state", mark, 30,
-                                   lambda m: (m.doc() or {}).get("state") in ("idle",
+                                   lambda m: (m.json() or {}).get("state") in ("idle",
                                                                               "e-stopped"))
         if online is None or settled is None:
             raise SystemExit("the restarted service did not come up")
@@ -1138,10 +1116,10 @@ def restart_trial(bench: Bench, trial: int, down_s: float, probe_s: float,
             op.client.publish(cmd("estop"), js({"id": f"rs-{trial}-{k}"}), qos=1)
             k += 1
         first = op.wait_for(f"{cmd('estop')}/result", mark, probe_s,
-                            lambda m: str((m.doc() or {}).get("id", "")).startswith(
+                            lambda m: str((m.json() or {}).get("id", "")).startswith(
                                 f"rs-{trial}-") and status_of(m) == "done")
     if first is not None:
-        out.command_s = first.t - up_mono
+        out.command_s = first.at_s - up_mono
     else:
         out.note = "no e-stop reply within 60 s"
     bench.unlock(f"rs{trial}")
@@ -1163,7 +1141,7 @@ def restart_trial(bench: Bench, trial: int, down_s: float, probe_s: float,
         out.events_down = len(down)
         deadline = time.monotonic() + 5
         while True:
-            published = Counter(canonical(m.doc()) for m in op.since(mark)
+            published = Counter(canonical(m.json()) for m in op.since(mark)
                                 if m.topic == f"{BASE}/event")
             missing = Counter(down) - published
             if not missing or time.monotonic() > deadline:
