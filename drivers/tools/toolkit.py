@@ -246,13 +246,17 @@ class ToolKit:
 
     async def return_tool(self) -> PartRecord:
         """Put the tool on the UTM back in its slot (nothing to do without one); the record.
-        EmergencyStopped while e-stopped; SequenceFailed (with the record) when a step
-        fails, or while which tool is on the UTM is unknown."""
+        A mount or unmount cut short is settled first (ToolRack.identify). EmergencyStopped
+        while e-stopped; SequenceFailed (with the record) when a step fails, or while which
+        tool is on the UTM is unknown."""
         async with self._sequence:
             await self._start_sequence()
             steps = StepLog(log, "return the tool")
             tool = self.rack.mounted
             try:
+                if tool == UNKNOWN:
+                    async with steps.step("identify tool", was_moving=self.rack.in_transit):
+                        tool = await self.rack.identify()
                 if tool is not None:
                     async with steps.step("return tool", tool=tool):
                         await self.rack.unmount()

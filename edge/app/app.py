@@ -197,10 +197,13 @@ class GardenApp:
 
     async def _return_tool_on_stop(self) -> None:
         """The tool on the UTM back to its rack before the hardware closes (at most
-        service.return_tool_s): the next start finds the mount empty."""
+        service.return_tool_s): the next start finds the mount empty. A tool whose mount
+        was cut short (the stop cancelled it) is identified with the pin first."""
         tool = self.machinery.tool_on_mount()
-        if tool in (None, "?"):
+        if tool is None:
             return
+        if tool == "?":
+            tool = "the tool on the UTM"
         limit_s = self.config.service.return_tool_s
         try:
             await asyncio.wait_for(self.machinery.return_tool(), limit_s)

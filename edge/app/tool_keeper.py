@@ -53,14 +53,15 @@ class ToolKeeper:
         return named
 
     async def put_back(self, why: str) -> bool:
-        """The tool on the UTM back in its rack (as a tool step of the running action);
-        whether the UTM is empty now. A failure is reported, not raised."""
+        """The tool on the UTM back in its rack (as a tool step of the running action; one
+        whose mount was cut short is identified with the pin first); whether the UTM is
+        empty now. A failure is reported, not raised."""
         machinery = self.garden.machinery
         tool = machinery.tool_on_mount()
         if tool is None:
             return True
         if tool == UNKNOWN:
-            return False
+            tool = "the tool on the UTM"
         try:
             await self.garden.tool_step(machinery.return_tool())
         except Paused:

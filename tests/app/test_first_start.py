@@ -151,6 +151,22 @@ async def test_a_stop_puts_the_tool_back_in_its_rack(make_app, probe: Probe) -> 
     assert app.machinery.tool_on_mount() is None
 
 
+async def test_a_stop_in_the_middle_of_a_mount_puts_the_tool_back(make_app,
+                                                                 probe: Probe) -> None:
+    """SIGTERM while the nozzle slides out of its slot: the mount is cut short, so which
+    tool is on the UTM is settled with the pin, and it goes back before the service ends."""
+    app = await make_app(local(31, 12))
+    rack, emulator = app.machinery.rack_twin, app.machinery.emulator
+    await probe.wait_for("/state", lambda m: m.json()["state"] == "idle")
+    probe.command("irrigate", '{}')
+    await until(lambda: any(line.startswith("G00 X80 Y100 Z-60")
+                            for line in emulator.received), timeout_s=30)
+    await app.stop("test: SIGTERM mid-mount")
+    assert rack.on_utm is None and rack.in_slot["nozzle"]
+    assert app.machinery.tool_on_mount() is None
+    assert app.state_doc()["operator_needed"] is None
+
+
 async def test_a_restart_returns_the_tool_the_journal_mounted(tmp_path: Path, broker: Broker,
                                                              probe: Probe) -> None:
     from edge.app.journal import Journal
