@@ -735,7 +735,17 @@ class FarmbotLink:
         timeout_s = self._move_timeout_s(target, speed_pct)
         reports = await self._run(command, kind="move", timeout_s=timeout_s, target=target,
                                   limit_s=self._max_axis_timeout_s() + self.config.move_margin_s)
-        return self._position_in(reports)
+        try:
+            position: Position | None = self._position_in(reports)
+        except ReplyLost:
+            position = None
+        if position is None or not self.reached(position, target):
+            # the final R82 damaged on the wire leaves none, or one from the middle of the
+            # move as the last known position: ask before calling it a mismatch
+            log.warning("%s ended at %s by its reports: asking the firmware where it is",
+                        command.code, position)
+            position = await self.get_position()
+        return position
 
     # -- internals: command exchange ---------------------------------------------------------
 

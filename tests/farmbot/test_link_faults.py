@@ -171,6 +171,25 @@ async def test_unexpected_r88_means_the_configuration_was_lost(bench: Bench) -> 
     assert bench.emulator.config_ok
 
 
+@pytest.mark.parametrize("x_mm", [2.0, 400.0], ids=["no other R82", "an earlier R82"])
+async def test_a_move_whose_last_position_report_was_garbled_asks_where_it_is(
+        bench: Bench, x_mm: float) -> None:
+    """Line noise on the move's final R82: the move is not taken for a mismatch (or a lost
+    reply), and the last known position is not left at a report from the middle of it,
+    which the next straight z move would travel back to with the tool lowered."""
+    link = await bench.link()
+    gantry = Gantry(link, LIMITS)
+    faults = bench.emulator.faults
+    remove = bench.emulator.on_motion_end(lambda _: faults.garble_reply(R_POSITION, 1))
+    try:
+        position = await gantry.move_to(x_mm, 0, 0)
+    finally:
+        remove()
+    assert position == Position(x_mm, 0.0, 0.0)
+    assert link.position == Position(x_mm, 0.0, 0.0)
+    assert link.stats.garbled_lines == 1
+
+
 async def test_stall_raises_axis_stalled(bench: Bench) -> None:
     link = await bench.link()
     gantry = Gantry(link, LIMITS)
