@@ -372,7 +372,8 @@ async def run_all(args: argparse.Namespace, folder: Path) -> list[Trial]:
         trials.append(trial)
         print(f"  {number:2d} {fault:18s} in {kind:10s} ({trial.detail}): done {trial.done}, "
               f"not done {trial.not_done}, wrongly {len(trial.wrongly)}, unsafe "
-              f"{trial.blade_travel + trial.valve_travel + trial.blade_homing}, next "
+              f"{trial.blade_travel + trial.valve_travel + trial.blade_homing}, lowered "
+              f"{trial.lowered}, next "
               f"{'ok' if trial.next_ok else 'NOT ok'}, end state {trial.end_state} "
               f"[{trial.seconds:.1f} s]", flush=True)
         for wrong in trial.wrongly:
