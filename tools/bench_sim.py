@@ -1,11 +1,15 @@
 #!/usr/bin/env python3
-"""Benchmark the growth simulator: seconds per simulated day and peak memory.
+"""Benchmark the growth simulator: seconds per simulated day, peak memory, and the whole
+`polyprune sim` process.
 
 Runs 60-day cycles of the paper's 20-plant placement (150 x 150 cm, 1 cm grid) with the
 policies given and prints the median seconds per simulated day over the repeats, the peak
-Python heap during one cycle (tracemalloc) and the process's peak resident set size.
+Python heap during one cycle (tracemalloc) and the process's peak resident set size. Then
+it runs the whole command `polyprune sim --days 60 --policy none --json` (start-up, the
+cycle, the JSON) `--processes` times in fresh interpreters and prints the median and the
+worst wall time, seconds.
 
-    python tools/bench_sim.py [--params research|calibrated] [--repeats 3]
+    python tools/bench_sim.py [--params calibrated|research] [--repeats 3] [--processes 9]
 """
 
 from __future__ import annotations
@@ -13,8 +17,11 @@ from __future__ import annotations
 import argparse
 import resource
 import statistics
+import subprocess
+import sys
 import time
 import tracemalloc
+from pathlib import Path
 
 from edge.garden.cycle import run_cycle
 from edge.garden.policy import make_policy
@@ -24,11 +31,14 @@ from edge.garden.types import load_parameter_set
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--params", default="research")
+    ap.add_argument("--params", default="calibrated",
+                    help="parameter set (default calibrated, the product's)")
     ap.add_argument("--placement", default="paper-20")
     ap.add_argument("--days", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--policies", default="none,analytic,search")
+    ap.add_argument("--processes", type=int, default=9,
+                    help="runs of the whole `polyprune sim` process (default 9, 0: none)")
     args = ap.parse_args()
     placement = load_placement(args.placement)
     params = load_parameter_set(args.params)
@@ -49,6 +59,23 @@ def main() -> None:
               f" (min {min(per_day) * 1000:.2f}), peak heap {peak / 2**20:6.1f} MiB")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident set size of the process: {rss:.0f} MiB")
+    if args.processes > 0:
+        whole_process(args)
+
+
+def whole_process(args: argparse.Namespace) -> None:
+    """Wall time of the whole `polyprune sim ... --json` command in fresh interpreters."""
+    command = [sys.executable, "-m", "edge.cli", "sim", "--days", str(args.days), "--policy",
+               "none", "--params", args.params, "--placement", args.placement, "--json"]
+    root = Path(__file__).resolve().parents[1]
+    walls = []
+    for _ in range(args.processes):
+        t0 = time.perf_counter()
+        subprocess.run(command, cwd=root, check=True, stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - t0)
+    print(f"whole process `polyprune sim --days {args.days} --policy none --json`: median "
+          f"{statistics.median(walls):.3f} s, worst {max(walls):.3f} s, best {min(walls):.3f} s"
+          f" over {len(walls)} runs")
 
 
 if __name__ == "__main__":

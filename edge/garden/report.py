@@ -7,7 +7,6 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from edge.garden.cycle import CycleResult
@@ -66,6 +65,8 @@ def results_json(results: Sequence[CycleResult]) -> str:
 def plot_series(path: Path, panels: Sequence[tuple[str, dict[str, Sequence[float]]]],
                 x_label: str = "day", size_px: tuple[int, int] = (900, 380)) -> None:
     """Side-by-side line plots (one panel per (title, {series: values})) as a PNG, 0..1 y axis."""
+    import cv2  # here: OpenCV costs `polyprune sim --json` a tenth of its start-up
+
     pw, ph = size_px
     img = np.full((ph, pw * len(panels), 3), 255, np.uint8)
     font = cv2.FONT_HERSHEY_SIMPLEX

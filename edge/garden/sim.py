@@ -13,7 +13,6 @@ import copy
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from edge.garden.metrics import GardenMetrics, metrics_from_labels
@@ -223,6 +222,8 @@ class GardenSimulator:
             if total > 0:
                 added_ml += weight * (dose.dose_ml / total)
         if w.lateral_spread_cm > 0 and added_ml.any():
+            import cv2  # here: OpenCV costs `polyprune sim` a tenth of its start-up
+
             added_ml = cv2.GaussianBlur(added_ml, (0, 0), w.lateral_spread_cm,
                                         borderType=cv2.BORDER_REFLECT)
         return added_ml / w.soil_depth_cm, added_ml > 1e-6
@@ -240,16 +241,19 @@ class GardenSimulator:
         owner = np.zeros((self.rows, self.cols), dtype=np.int32)
         vis = np.flatnonzero(visible)
         if vis.size:
-            # rank visible plants per cell by height (ties: larger radius); -1 where not covering
+            # visible plants tallest first (ties: larger radius, then the lower index); each
+            # cell's k-th tallest cover gets light_weights[k]
             key = (self.height + 1e-6 * self.radius)[vis].astype(np.float32)
-            stacked = np.where(masks[vis], key[:, None, None], np.float32(-1.0))
+            weights = np.zeros(vis.size + 1)
             depth = min(3, vis.size)
-            order = np.argsort(-stacked, axis=0, kind="stable")[:depth]
-            top = np.take_along_axis(stacked, order, axis=0)
-            for rank, weight in enumerate(self.params.constants.light_weights[:depth]):
-                covered = top[rank] >= 0
-                light[vis] += weight * np.bincount(order[rank][covered], minlength=vis.size)
-            owner = np.where(top[0] >= 0, vis[order[0]] + 1, 0).astype(np.int32)
+            weights[:depth] = self.params.constants.light_weights[:depth]
+            above = np.zeros((self.rows, self.cols), dtype=np.int32)  # taller covers so far
+            for i in vis[np.argsort(-key, kind="stable")]:
+                m = masks[i]
+                ranks = above[m]
+                light[i] = weights[np.minimum(ranks, vis.size)].sum()
+                owner[m & (above == 0)] = i + 1
+                above[m] += 1
         self.last_owner = owner
         return light, cells
 

@@ -54,3 +54,25 @@ def test_bad_input_one_line_exit_2(args, message):
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and message in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_sim_imports_neither_the_service_nor_the_hardware_nor_opencv():
+    """`polyprune sim` loads only what simulating needs (its start-up is most of a run)."""
+    code = ("import sys; from edge.cli import main; "
+            "main(['sim', '--days', '3', '--policy', 'none', '--json']); "
+            "loaded = [m for m in ('edge.app', 'drivers.farmbot', 'drivers.tools', 'cv2', "
+            "'onnxruntime', 'edge.perception') if m in sys.modules]; "
+            "print('LOADED', loaded, file=sys.stderr)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert "LOADED []" in done.stderr
+
+
+def test_every_subcommand_is_registered_without_a_command_and_for_its_own():
+    from edge.cli import COMMAND_REGISTRARS, build_parser
+
+    every = build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
+    assert set(every) == set(COMMAND_REGISTRARS)
+    for command in COMMAND_REGISTRARS:
+        own = build_parser([command])._subparsers._group_actions[0].choices  # type: ignore
+        assert command in own

@@ -118,3 +118,33 @@ def test_wilting_then_death(params):
         r.append(sim.radius[0])
     assert all(b <= a for a, b in itertools.pairwise(r))
     assert sim.state().stages["k"] == Stage.DEAD
+
+
+def _light_by_sorting(sim: GardenSimulator) -> tuple[np.ndarray, np.ndarray]:
+    """Light per plant and each cell's owner, by ranking every cell's covers by height."""
+    masks, visible = sim._masks()
+    vis = np.flatnonzero(visible)
+    light = np.zeros(len(sim.ids))
+    key = (sim.height + 1e-6 * sim.radius)[vis].astype(np.float32)
+    stacked = np.where(masks[vis], key[:, None, None], np.float32(-1.0))
+    depth = min(3, vis.size)
+    order = np.argsort(-stacked, axis=0, kind="stable")[:depth]
+    top = np.take_along_axis(stacked, order, axis=0)
+    for rank, weight in enumerate(sim.params.constants.light_weights[:depth]):
+        covered = top[rank] >= 0
+        light[vis] += weight * np.bincount(order[rank][covered], minlength=vis.size)
+    owner = np.where(top[0] >= 0, vis[order[0]] + 1, 0)
+    return light, owner
+
+
+@pytest.mark.parametrize("params_name", ["research", "calibrated"])
+def test_light_is_split_among_the_three_tallest_covers_of_each_cell(params_name: str) -> None:
+    sim = GardenSimulator(load_placement("paper-20"), load_parameter_set(params_name), seed=5)
+    for day in range(45):
+        sim.step()
+        if day % 9 == 8:
+            masks, visible = sim._masks()
+            light, _ = sim._light(masks, visible)
+            expected_light, expected_owner = _light_by_sorting(sim)
+            np.testing.assert_allclose(light, expected_light)
+            np.testing.assert_array_equal(sim.last_owner, expected_owner)
