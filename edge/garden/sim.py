@@ -10,6 +10,7 @@ units (a fully lit cell gives 1).
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -33,6 +34,15 @@ class Irrigation:
     x_cm: float
     y_cm: float
     dose_ml: float = DEFAULT_DOSE_ML
+
+
+@dataclass(frozen=True)
+class Cover:
+    """The cells a plant covers: `mask` over the grid's box [rows, cols] (1 cm cells)."""
+
+    rows: slice
+    cols: slice
+    mask: np.ndarray
 
 
 class GardenSimulator:
@@ -149,10 +159,11 @@ class GardenSimulator:
             irrigation = [Irrigation(p.seed_cm[0], p.seed_cm[1]) for p in self.placement.plants]
         self._advance_stages()
         watered = self._irrigate(irrigation)
-        masks, visible = self._masks()
-        light, cells = self._light(masks, visible)
+        covers, visible = self._covers()
+        light, cells = self._light(covers, visible)
         desired = self.params.constants.c2 * np.sqrt(light)
-        taken = desired.copy() if self.ample_water else self._uptake(masks, visible, desired, cells)
+        taken = (desired.copy() if self.ample_water
+                 else self._uptake(covers, visible, desired, cells))
         self._grow(light, cells, taken)
         self._stress(desired, taken)
         self._evaporate(watered)
@@ -228,15 +239,29 @@ class GardenSimulator:
                                         borderType=cv2.BORDER_REFLECT)
         return added_ml / w.soil_depth_cm, added_ml > 1e-6
 
-    def _masks(self) -> tuple[np.ndarray, np.ndarray]:
+    def _covers(self) -> tuple[list[Cover | None], np.ndarray]:
+        """Each plant's cover (None when not visible), and which plants are visible."""
         visible = (self.stage >= _GROW) & (self.stage <= _WILT) & (self.radius > 0)
-        reach = np.where(visible, np.maximum(self.radius, _MIN_COVER_RADIUS_CM), -1.0)
-        masks = self.dist <= reach.astype(np.float32)[:, None, None]
-        return masks, visible
+        reach = np.maximum(self.radius, _MIN_COVER_RADIUS_CM).astype(np.float32)
+        covers: list[Cover | None] = []
+        for i in range(len(self.ids)):
+            if not visible[i]:
+                covers.append(None)
+                continue
+            cx, cy, r = float(self.center[i, 0]), float(self.center[i, 1]), float(reach[i])
+            # every cell whose centre (j + 0.5 cm) can lie within the reach, and a margin
+            rows = slice(max(0, math.floor(cy - r - 0.5)),
+                         min(self.rows, math.ceil(cy + r - 0.5) + 1))
+            cols = slice(max(0, math.floor(cx - r - 0.5)),
+                         min(self.cols, math.ceil(cx + r - 0.5) + 1))
+            covers.append(Cover(rows, cols, self.dist[i, rows, cols] <= reach[i]))
+        return covers, visible
 
-    def _light(self, masks: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _light(self, covers: list[Cover | None], visible: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
         n = len(self.ids)
-        cells = masks.reshape(n, -1).sum(axis=1).astype(np.float64)
+        cells = np.array([0.0 if c is None else float(np.count_nonzero(c.mask))
+                          for c in covers])
         light = np.zeros(n)
         owner = np.zeros((self.rows, self.cols), dtype=np.int32)
         vis = np.flatnonzero(visible)
@@ -249,26 +274,30 @@ class GardenSimulator:
             weights[:depth] = self.params.constants.light_weights[:depth]
             above = np.zeros((self.rows, self.cols), dtype=np.int32)  # taller covers so far
             for i in vis[np.argsort(-key, kind="stable")]:
-                m = masks[i]
-                ranks = above[m]
-                light[i] = weights[np.minimum(ranks, vis.size)].sum()
-                owner[m & (above == 0)] = i + 1
-                above[m] += 1
+                cover = covers[i]
+                assert cover is not None
+                box_above, box_owner, m = above[cover.rows, cover.cols], \
+                    owner[cover.rows, cover.cols], cover.mask
+                light[i] = weights[box_above[m]].sum()
+                box_owner[m & (box_above == 0)] = i + 1
+                box_above[m] += 1
         self.last_owner = owner
         return light, cells
 
     def _uptake(
-        self, masks: np.ndarray, visible: np.ndarray, desired: np.ndarray, cells: np.ndarray
+        self, covers: list[Cover | None], visible: np.ndarray, desired: np.ndarray,
+        cells: np.ndarray
     ) -> np.ndarray:
         w = self.params.water
         taken = np.zeros(len(self.ids))
         for i in np.argsort(-self.height, kind="stable"):
-            if not visible[i] or cells[i] == 0 or desired[i] <= 0:
+            cover = covers[i]
+            if not visible[i] or cover is None or cells[i] == 0 or desired[i] <= 0:
                 continue
-            m = masks[i]
-            available = np.clip(self.vwc[m] - w.wilting_point_vwc, 0, None)
+            vwc, m = self.vwc[cover.rows, cover.cols], cover.mask
+            available = np.clip(vwc[m] - w.wilting_point_vwc, 0, None)
             take = np.minimum(desired[i] / cells[i], available)
-            self.vwc[m] -= take
+            vwc[m] -= take
             taken[i] = take.sum()
         return taken
 
@@ -367,8 +396,8 @@ class GardenSimulator:
 
     def refresh_canopy(self) -> None:
         """Recompute today's canopy ownership (after a prune) without growing."""
-        masks, visible = self._masks()
-        self._light(masks, visible)
+        covers, visible = self._covers()
+        self._light(covers, visible)
 
 
 def predict_next_day(state: GardenState, params: ParameterSet, seed: int = 0) -> GardenState:

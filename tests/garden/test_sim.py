@@ -122,7 +122,9 @@ def test_wilting_then_death(params):
 
 def _light_by_sorting(sim: GardenSimulator) -> tuple[np.ndarray, np.ndarray]:
     """Light per plant and each cell's owner, by ranking every cell's covers by height."""
-    masks, visible = sim._masks()
+    visible = (sim.stage >= 1) & (sim.stage <= 3) & (sim.radius > 0)  # growth .. wilting
+    reach = np.where(visible, np.maximum(sim.radius, 0.71), -1.0).astype(np.float32)
+    masks = sim.dist <= reach[:, None, None]
     vis = np.flatnonzero(visible)
     light = np.zeros(len(sim.ids))
     key = (sim.height + 1e-6 * sim.radius)[vis].astype(np.float32)
@@ -143,8 +145,8 @@ def test_light_is_split_among_the_three_tallest_covers_of_each_cell(params_name:
     for day in range(45):
         sim.step()
         if day % 9 == 8:
-            masks, visible = sim._masks()
-            light, _ = sim._light(masks, visible)
+            covers, visible = sim._covers()
+            light, _ = sim._light(covers, visible)
             expected_light, expected_owner = _light_by_sorting(sim)
             np.testing.assert_allclose(light, expected_light)
             np.testing.assert_array_equal(sim.last_owner, expected_owner)
