@@ -1274,8 +1274,9 @@ class FirmwareEmulator:
 
     async def _f44(self, command: FirmwareCommand) -> int:
         pin, mode = int(command.get("P")), int(command.get("M"))
-        self._write_pin(pin, int(command.get("V")), mode)
-        until = self.now_s() + command.get("T") / 1000.0
+        start = self.now_s()
+        self._write_pin(pin, int(command.get("V")), mode, at_s=start)
+        until = start + command.get("T") / 1000.0
         await self._sleep(command.get("T") / 1000.0)  # delay(): the input is not read
         # stamped with the firmware time it is due at: the event loop may wake late, which
         # a high time scale would turn into firmware seconds the real board never loses

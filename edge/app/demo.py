@@ -124,7 +124,11 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
             (f"{options.tool}_reach_cm", options.reach_cm),
             (f"{options.tool}_take_probability", options.take_probability),
             (f"{options.tool}_recovery_days", options.recovery_days)) if v is not None},
-        "tools": {"depth": {"samples": 1}, "shears": {"settle_s": 0.1}},
+        # the motor's pin guard counts firmware seconds, which the emulator's time scale
+        # makes of the host's milliseconds: at 60 s (30 ms of real time at 2000x) a slow
+        # moment of the host stopped the blade mid-approach in some runs and not others
+        "tools": {"depth": {"samples": 1}, "shears": {"settle_s": 0.1},
+                  "rotary": {"motor_max_on_s": 600.0}},
     }
     return parse_config(doc, f"demo {name}", env={})
 

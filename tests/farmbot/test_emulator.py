@@ -349,6 +349,8 @@ async def test_pulse_writes_twice(wire: Wire) -> None:
     wire.emulator.pins.on_write(None, writes.append)
     assert (await wire.command("F44 P10 V1 W0 T500 M0 Q2"))[-1] == "R02 Q2"
     assert [(w.pin, w.value, w.cause) for w in writes] == [(10, 1, "command"), (10, 0, "command")]
+    # delay(T) on the board: the pin is on exactly T firmware ms, however the host's loop ran
+    assert writes[1].firmware_time_s - writes[0].firmware_time_s == pytest.approx(0.5, abs=1e-9)
 
 
 async def test_servos_only_on_their_headers(wire: Wire) -> None:
