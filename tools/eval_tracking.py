@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from drivers.sim import GardenAppearance, render_overhead
-from edge.garden.report import plot_series
+from edge.garden.report import Panel, plot_series
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import Disk, Placement, load_placement
 from edge.garden.types import ParameterSet, load_parameter_set, plant_catalog
@@ -287,8 +287,8 @@ def main() -> None:
 
 
 def _curve(rows: list[tuple[float, float, float]], k: int) -> list[float]:
-    """One metric over the days; undefined days (NaN) are drawn at 0."""
-    return [0.0 if math.isnan(r[k]) else r[k] for r in rows]
+    """One metric over the days (NaN where undefined: left out of the plot)."""
+    return [r[k] for r in rows]
 
 
 def write_plots(results: dict[str, dict[str, list]], out: Path) -> None:
@@ -297,12 +297,12 @@ def write_plots(results: dict[str, dict[str, list]], out: Path) -> None:
     panels = []
     for type_name in (LARGE, SMALL):
         for k, metric in ((0, "ACU"), (1, "PPI")):
-            panels.append((f"{type_name} {metric}",
-                           {t: _curve(results[t][type_name], k) for t in trackers}))
+            panels.append(Panel(f"{type_name} {metric}", f"{metric} (0-1)",
+                                {t: _curve(results[t][type_name], k) for t in trackers}))
     plot_series(out / "fig3.png", panels, size_px=(560, 360))
     plot_series(out / "iou.png", [
-        (f"{type_name} circle IoU vs true disks",
-         {t: _curve(results[t][type_name], 2) for t in trackers if t != "true"})
+        Panel(f"{type_name} circle IoU vs true disks", "circle IoU (0-1)",
+              {t: _curve(results[t][type_name], 2) for t in trackers if t != "true"})
         for type_name in (LARGE, SMALL)
     ], size_px=(560, 360))
 

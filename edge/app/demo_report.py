@@ -28,12 +28,13 @@ from edge.app.demo import DemoRun, HalfRun
 from edge.app.journal import Journal
 from edge.app.twin import world_of
 from edge.garden.calibration import TABLE_II_1L, TABLE_II_1L_TOTALS, TABLE_II_1R, TABLE_II_1R_TOTALS
-from edge.garden.report import plot_series
+from edge.garden.report import Panel, plot_series
 from edge.garden.state import GardenState
 from edge.garden.types import plant_catalog
 from edge.tracking.metrics import disk_ious
 
 OVERLAY_DAYS = (20, 30, 40)
+NEAR_EMPTY_COVERAGE = 0.05  # true coverage under which a day's perception errors are apart
 # the paper's shears cycles (2L / 2R, day 60, section VIII)
 PAPER_SHEARS = {"diversity": 0.94, "coverage": 0.84}
 
@@ -48,6 +49,7 @@ class HalfReport:
     disks_truth: dict[int, dict[str, float]] = field(default_factory=dict)
     tracking_iou: dict[int, float] = field(default_factory=dict)
     states: dict[int, GardenState] = field(default_factory=dict)
+    true_states: dict[int, GardenState] = field(default_factory=dict)
     images: dict[int, Path] = field(default_factory=dict)
     prunes: list[dict[str, Any]] = field(default_factory=list)
     sessions: int = 0
@@ -88,6 +90,7 @@ def collect(run: HalfRun, journal_path: Path) -> HalfReport:
             out.states[int(row["day"])] = state
             true_state = world.history.get(int(row["day"]), (None, None))[0]
             if true_state is not None:
+                out.true_states[int(row["day"])] = true_state
                 ious = [v for pid, v in disk_ious(state, true_state.disks).items()
                         if true_state.disks[pid].radius_cm >= 1.0 and math.isfinite(v)]
                 if ious:
@@ -132,49 +135,96 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
 
 
-def table_ii(unpruned: HalfReport, pruned: HalfReport) -> tuple[str, list[list[str]]]:
-    """Day-final v_i per type: pipeline and truth of both halves beside the paper's 1L / 1R."""
-    head = ["plant type", "paper 1L", "unpruned", "unpruned truth", "paper 1R", "pruned",
-            "pruned truth"]
-    rows = []
+def table_ii(unpruned: HalfReport, pruned: HalfReport
+             ) -> tuple[str, list[list[str | float | None]]]:
+    """Day-final v_i per type: pipeline and image truth of both halves beside the paper's
+    1L / 1R, then diversity and coverage (with the true disks', the simulator's view, too).
+    The markdown table, and its rows as numbers (None: not measured) for the CSV."""
+    head = ["plant type", "paper 1L", "unpruned", "unpruned truth", "unpruned disks",
+            "paper 1R", "pruned", "pruned truth", "pruned disks"]
+    rows: list[list[str | float | None]] = []
     ud, pd = unpruned.last_day(), pruned.last_day()
     u_truth, p_truth = unpruned.truth.get(ud, {}), pruned.truth.get(pd, {})
+    u_disks, p_disks = unpruned.disks_truth.get(ud, {}), pruned.disks_truth.get(pd, {})
     for name in plant_catalog().names:
-        rows.append([name, _fmt(TABLE_II_1L[name]),
-                     _fmt(unpruned.pipeline.get(ud, {}).get("normalised", {}).get(name)),
-                     _fmt(u_truth.get("normalised", {}).get(name)),
-                     _fmt(TABLE_II_1R[name]),
-                     _fmt(pruned.pipeline.get(pd, {}).get("normalised", {}).get(name)),
-                     _fmt(p_truth.get("normalised", {}).get(name))])
+        rows.append([name, TABLE_II_1L[name],
+                     unpruned.pipeline.get(ud, {}).get("normalised", {}).get(name),
+                     u_truth.get("normalised", {}).get(name), None,
+                     TABLE_II_1R[name],
+                     pruned.pipeline.get(pd, {}).get("normalised", {}).get(name),
+                     p_truth.get("normalised", {}).get(name), None])
     for key in ("diversity", "coverage"):
-        rows.append([f"**{key}**", _fmt(TABLE_II_1L_TOTALS[key]),
-                     _fmt(unpruned.pipeline.get(ud, {}).get(key)), _fmt(u_truth.get(key)),
-                     _fmt(TABLE_II_1R_TOTALS[key]),
-                     _fmt(pruned.pipeline.get(pd, {}).get(key)), _fmt(p_truth.get(key))])
+        rows.append([key, TABLE_II_1L_TOTALS[key], unpruned.pipeline.get(ud, {}).get(key),
+                     u_truth.get(key), u_disks.get(key), TABLE_II_1R_TOTALS[key],
+                     pruned.pipeline.get(pd, {}).get(key), p_truth.get(key),
+                     p_disks.get(key)])
+
+    def cell(value: str | float | None, bold: bool) -> str:
+        text = value if isinstance(value, str) else _fmt(value)
+        return f"**{text}**" if bold and isinstance(value, str) else text
+
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    lines += ["| " + " | ".join(cell(v, r[0] in ("diversity", "coverage")) for v in r) + " |"
+              for r in rows]
     return "\n".join(lines), [head, *rows]
 
 
-def _overlay(image_path: Path, state: GardenState | None) -> np.ndarray | None:
+def _text(image: np.ndarray, text: str, at: tuple[int, int], scale: float = 0.45,
+          colour: tuple[int, int, int] = (255, 255, 255)) -> None:
+    """Text with a dark outline, readable on pale leaves and on dark soil."""
+    cv2.putText(image, text, at, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(image, text, at, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+
+
+def _dashed_circle(image: np.ndarray, centre: tuple[int, int], radius: int,
+                   colour: tuple[int, int, int]) -> None:
+    for start in range(0, 360, 20):
+        cv2.ellipse(image, centre, (radius, radius), 0, start, start + 10, colour, 1,
+                    cv2.LINE_AA)
+
+
+CUT_BGR = (0, 0, 255)
+
+
+def _overlay(image_path: Path, state: GardenState | None, truth: GardenState | None,
+             cuts_cm: list[tuple[float, float]]) -> np.ndarray | None:
+    """The capture with the true disks (dashed, white), the tracked disks (in the type's
+    label colour, with the plant's name) and the day's cut points (red crosses)."""
     image = cv2.imread(str(image_path))
     if image is None:
         return None
-    if state is None:
+    reference = state or truth
+    if reference is None:
         return image
-    bed = state.placement.bed
+    bed = reference.placement.bed
     sx, sy = image.shape[1] / bed.width_cm, image.shape[0] / bed.height_cm
+
+    def px(point_cm: tuple[float, float]) -> tuple[int, int]:
+        return round(point_cm[0] * sx), round(point_cm[1] * sy)
+
+    if truth is not None:
+        for p in truth.plants:
+            disk = truth.disks[p.id]
+            if disk.radius_cm >= 0.5 and truth.stages[p.id].visible:
+                _dashed_circle(image, px(disk.center_cm), max(1, round(disk.radius_cm * sx)),
+                               (255, 255, 255))
     catalog = plant_catalog()
-    for p in state.plants:
-        disk = state.disks[p.id]
-        if disk.radius_cm < 0.5 or not state.stages[p.id].visible:
-            continue
-        r, g, b = catalog.get(p.type).label_rgb
-        centre = (round(disk.center_cm[0] * sx), round(disk.center_cm[1] * sy))
-        cv2.circle(image, centre, max(1, round(disk.radius_cm * sx)), (b, g, r), 2, cv2.LINE_AA)
-        cv2.circle(image, centre, 3, (255, 255, 255), -1)
-        cv2.putText(image, p.id, (centre[0] + 5, centre[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (255, 255, 255), 1, cv2.LINE_AA)
+    if state is not None:
+        for p in state.plants:
+            disk = state.disks[p.id]
+            if disk.radius_cm < 0.5 or not state.stages[p.id].visible:
+                continue
+            r, g, b = catalog.get(p.type).label_rgb
+            centre = px(disk.center_cm)
+            cv2.circle(image, centre, max(1, round(disk.radius_cm * sx)), (b, g, r), 2,
+                       cv2.LINE_AA)
+            cv2.circle(image, centre, 3, (255, 255, 255), -1)
+            _text(image, p.id, (centre[0] + 5, centre[1] - 5))
+    for point in cuts_cm:
+        x, y = px(point)
+        for colour, width in (((0, 0, 0), 4), (CUT_BGR, 2)):
+            cv2.line(image, (x - 7, y - 7), (x + 7, y + 7), colour, width, cv2.LINE_AA)
+            cv2.line(image, (x - 7, y + 7), (x + 7, y - 7), colour, width, cv2.LINE_AA)
     return image
 
 
@@ -186,6 +236,27 @@ def _label(image: np.ndarray, text: str) -> np.ndarray:
     return out
 
 
+def _key(width: int, types: list[str]) -> np.ndarray:
+    """The overlays' colour key: what each mark is, and each type's colour."""
+    key = np.full((54, width, 3), 255, np.uint8)
+    font, black = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0)
+    cv2.circle(key, (16, 16), 9, (80, 80, 80), 2, cv2.LINE_AA)
+    cv2.putText(key, "tracked disk (type colour)", (32, 21), font, 0.45, black, 1, cv2.LINE_AA)
+    key[6:28, 250:274] = (90, 90, 90)
+    _dashed_circle(key, (262, 16), 9, (255, 255, 255))
+    cv2.putText(key, "true disk", (280, 21), font, 0.45, black, 1, cv2.LINE_AA)
+    cv2.line(key, (380, 9), (394, 23), CUT_BGR, 2, cv2.LINE_AA)
+    cv2.line(key, (380, 23), (394, 9), CUT_BGR, 2, cv2.LINE_AA)
+    cv2.putText(key, "cut point that day", (402, 21), font, 0.45, black, 1, cv2.LINE_AA)
+    catalog, x = plant_catalog(), 10
+    for name in types:
+        r, g, b = catalog.get(name).label_rgb
+        cv2.rectangle(key, (x, 34), (x + 14, 48), (b, g, r), -1)
+        cv2.putText(key, name, (x + 18, 46), font, 0.4, black, 1, cv2.LINE_AA)
+        x += 26 + 8 * len(name)
+    return key
+
+
 def write_overlays(out: Path, halves: list[HalfReport]) -> list[str]:
     """overlay_day<N>.png for the overlay days both halves have; the file names."""
     written = []
@@ -193,15 +264,22 @@ def write_overlays(out: Path, halves: list[HalfReport]) -> list[str]:
         panels = []
         for half in halves:
             path = half.images.get(day)
-            image = _overlay(path, half.states.get(day)) if path else None
+            cuts = [tuple(p["point_cm"]) for p in half.prunes
+                    if p["day"] == day and p["status"] == "done" and p["point_cm"]]
+            image = _overlay(path, half.states.get(day), half.true_states.get(day),
+                             cuts) if path else None
             if image is not None:
-                panels.append(_label(image, f"{half.name}, day {day}: tracked disks"))
+                panels.append(_label(image, f"{half.name}, day {day}"))
         if len(panels) == len(halves):
             height = max(p.shape[0] for p in panels)
             panels = [cv2.copyMakeBorder(p, 0, height - p.shape[0], 0, 8, cv2.BORDER_CONSTANT,
                                          value=(255, 255, 255)) for p in panels]
+            row = np.hstack(panels)
+            reference = next((s for h in halves for s in (h.states.get(day),
+                                                           h.true_states.get(day)) if s), None)
+            types = list(dict.fromkeys(p.type for p in reference.plants)) if reference else []
             name = f"overlay_day{day}.png"
-            cv2.imwrite(str(out / name), np.hstack(panels))
+            cv2.imwrite(str(out / name), np.vstack([row, _key(row.shape[1], types)]))
             written.append(name)
     return written
 
@@ -217,13 +295,18 @@ def write_report(run: DemoRun) -> Path:
         data = half.pipeline if source == "pipeline" else half.truth
         return [float(data.get(d, {}).get(key, float("nan"))) for d in days]
 
-    first = days[0] if days else 0
+    def disk_series(half: HalfReport, key: str) -> list[float]:
+        return [float(half.disks_truth.get(d, {}).get(key, float("nan"))) for d in days]
+
     panels = []
-    for key, title in (("coverage", "coverage c(t)"), ("diversity", "diversity d(t)")):
-        panels.append((f"{title}, days {first}-{days[-1] if days else 0}", {
+    for key, title, y_label in (("coverage", "coverage c(t)", "fraction of the bed covered"),
+                                ("diversity", "diversity d(t)", "normalised entropy (0-1)")):
+        panels.append(Panel(title, y_label, {
             f"{h.name}": series(h, "pipeline", key) for h in halves} | {
-            f"{h.name} (truth)": series(h, "truth", key) for h in halves}))
-    plot_series(out / "coverage_diversity.png", panels, x_label=f"day - {first - 1}")
+            f"{h.name} (image truth)": series(h, "truth", key) for h in halves} | {
+            f"{h.name} (true disks)": disk_series(h, key) for h in halves}))
+    plot_series(out / "coverage_diversity.png", panels, days,
+                marks=sorted({int(p["day"]) for p in pruned.prunes}))
 
     with (out / "series.csv").open("w", newline="") as f:
         w = csv.writer(f)
@@ -239,7 +322,8 @@ def write_report(run: DemoRun) -> Path:
     table_md, table_rows = table_ii(unpruned, pruned)
     (out / "table_ii.md").write_text(table_md + "\n")
     with (out / "table_ii.csv").open("w", newline="") as f:
-        csv.writer(f).writerows(table_rows)
+        csv.writer(f).writerows([["" if v is None else v for v in row]
+                                 for row in table_rows])
 
     prune_fields = ["day", "plant", "status", "error", "reason", "point_cm", "radius_cm",
                     "servo_converged", "servo_iterations", "servo_error_cm", "leaf_gone",
@@ -315,19 +399,30 @@ def _summary(run: DemoRun, halves: list[HalfReport], table_md: str,
         "",
         "## Perception against the truth",
         "",
-        "| half | mean abs coverage error | mean abs diversity error | mean circle IoU of"
-        " tracked disks |",
-        "|---|---|---|---|",
+        f"Days whose true canopy covers under {NEAR_EMPTY_COVERAGE:.0%} of the bed (seedlings:"
+        " a few pixels decide the diversity) are counted apart.",
+        "",
+        "| half | days | mean abs coverage error | mean abs diversity error | mean circle"
+        " IoU of tracked disks |",
+        "|---|---|---|---|---|",
     ]
     for h in halves:
-        days = sorted(set(h.pipeline) & set(h.truth))
-        cov = _mean([abs(h.pipeline[d]["coverage"] - h.truth[d]["coverage"]) for d in days])
-        div = _mean([abs(h.pipeline[d]["diversity"] - h.truth[d]["diversity"]) for d in days])
-        lines.append(f"| {h.name} | {cov:.3f} | {div:.3f} | "
-                     f"{_mean(list(h.tracking_iou.values())):.3f} |")
+        measured = sorted(set(h.pipeline) & set(h.truth))
+        near_empty = [d for d in measured if h.truth[d]["coverage"] < NEAR_EMPTY_COVERAGE]
+        grown = [d for d in measured if d not in near_empty]
+        for days, what in ((near_empty, "near-empty"), (grown, "the rest")):
+            if not days:
+                continue
+            cov = _mean([abs(h.pipeline[d]["coverage"] - h.truth[d]["coverage"])
+                         for d in days])
+            div = _mean([abs(h.pipeline[d]["diversity"] - h.truth[d]["diversity"])
+                         for d in days])
+            iou = _mean([h.tracking_iou[d] for d in days if d in h.tracking_iou])
+            lines.append(f"| {h.name} | {what}: {days[0]}-{days[-1]} ({len(days)}) | "
+                         f"{_fmt(cov)} | {_fmt(div)} | {_fmt(iou)} |")
     lines += ["", "Per day: [series.csv](series.csv)."]
     if overlays:
-        lines += ["", "## Overhead images with the tracked disks (Fig. 1)", ""]
+        lines += ["", "## Overhead images: tracked disks, true disks and cut points (Fig. 1)", ""]
         lines += [f"![{name}]({name})" for name in overlays]
     lines += ["", "Journals (SQLite, `polyprune journal list --db ...`): "
               "[unpruned](unpruned/journal.sqlite), [pruned](pruned/journal.sqlite); "

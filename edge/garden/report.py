@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -62,47 +64,109 @@ def results_json(results: Sequence[CycleResult]) -> str:
     return json.dumps(doc, indent=2)
 
 
-def plot_series(path: Path, panels: Sequence[tuple[str, dict[str, Sequence[float]]]],
-                x_label: str = "day", size_px: tuple[int, int] = (900, 380)) -> None:
-    """Side-by-side line plots (one panel per (title, {series: values})) as a PNG, 0..1 y axis."""
+@dataclass(frozen=True)
+class Panel:
+    """One line chart: its title, its y-axis label (with units) and {series name: values},
+    one value per day of the chart (NaN: undefined that day, left out)."""
+
+    title: str
+    y_label: str
+    series: dict[str, Sequence[float]]
+
+
+def plot_series(path: Path, panels: Sequence[Panel], days: Sequence[int] | None = None, *,
+                marks: Sequence[int] = (), marks_label: str = "prune day",
+                x_label: str = "day", size_px: tuple[int, int] = (900, 420)) -> None:
+    """Side-by-side line charts as a PNG, y from 0 to 1: x is the day (`days`, by default
+    1..n), `marks` are days drawn as dashed verticals, and the legend is under the plot so
+    it hides no line. Undefined values (NaN) break their line."""
     import cv2  # here: OpenCV costs `polyprune sim --json` a tenth of its start-up
 
+    n = max((len(v) for p in panels for v in p.series.values()), default=1)
+    days = list(days) if days is not None else list(range(1, n + 1))
+    names = list(dict.fromkeys(name for p in panels for name in p.series))
+    legend_rows = (len(names) + 2) // 3 + (1 if marks else 0)
     pw, ph = size_px
+    ph += 20 * legend_rows
     img = np.full((ph, pw * len(panels), 3), 255, np.uint8)
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    for k, (title, series) in enumerate(panels):
+    font, black, grey = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0), (150, 150, 150)
+    first, last = (days[0], days[-1]) if days else (0, 1)
+    span = max(last - first, 1)
+    step = next(s for s in (1, 2, 5, 10, 20, 50, 100, 10**9) if span / s <= 8)
+    for k, panel in enumerate(panels):
         ox = k * pw
-        left, right, top, bottom = ox + 60, ox + pw - 20, 40, ph - 45
-        cv2.rectangle(img, (left, top), (right, bottom), (0, 0, 0), 1)
-        cv2.putText(img, title, (left, 28), font, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-        n = max((len(v) for v in series.values()), default=1)
+        left, right, top, bottom = ox + 70, ox + pw - 20, 40, size_px[1] - 50
+
+        def x_of(day: float, left: int = left, right: int = right) -> int:
+            return round(left + (right - left) * (day - first) / span)
+
+        def y_of(value: float, top: int = top, bottom: int = bottom) -> int:
+            return round(bottom - (bottom - top) * float(np.clip(value, 0, 1)))
+
+        cv2.rectangle(img, (left, top), (right, bottom), black, 1)
+        cv2.putText(img, panel.title, (left, 28), font, 0.6, black, 1, cv2.LINE_AA)
         for t in range(0, 11, 2):
-            y = bottom - (bottom - top) * t / 10
-            cv2.line(img, (left - 4, int(y)), (left, int(y)), (0, 0, 0), 1)
-            cv2.putText(img, f"{t / 10:.1f}", (ox + 22, int(y) + 4), font, 0.4, (0, 0, 0), 1)
-        for d in range(0, n + 1, 10):
-            x = left + (right - left) * d / max(n, 1)
-            cv2.line(img, (int(x), bottom), (int(x), bottom + 4), (0, 0, 0), 1)
-            cv2.putText(img, str(d), (int(x) - 8, bottom + 18), font, 0.4, (0, 0, 0), 1)
-        cv2.putText(img, x_label, ((left + right) // 2 - 10, ph - 8), font, 0.45, (0, 0, 0), 1)
-        for j, (name, values) in enumerate(series.items()):
-            colour = _COLOURS[j % len(_COLOURS)]
-            pts = np.array([
-                (left + (right - left) * (i + 1) / max(n, 1),
-                 bottom - (bottom - top) * float(np.clip(v, 0, 1)))
-                for i, v in enumerate(values)
-            ], np.int32)
-            if len(pts) > 1:
-                cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
-            cv2.putText(img, name, (left + 10, top + 20 + 18 * j), font, 0.5, colour, 1,
-                        cv2.LINE_AA)
+            y = y_of(t / 10)
+            cv2.line(img, (left - 4, y), (left, y), black, 1)
+            cv2.putText(img, f"{t / 10:.1f}", (left - 34, y + 4), font, 0.4, black, 1)
+        label_size = cv2.getTextSize(panel.y_label, font, 0.45, 1)[0]
+        label = np.full((label_size[1] + 8, label_size[0] + 4, 3), 255, np.uint8)
+        cv2.putText(label, panel.y_label, (2, label_size[1] + 2), font, 0.45, black, 1,
+                    cv2.LINE_AA)
+        label = cv2.rotate(label, cv2.ROTATE_90_COUNTERCLOCKWISE)
+        y0 = max(top, (top + bottom - label.shape[0]) // 2)
+        h = min(label.shape[0], ph - y0)
+        img[y0:y0 + h, ox + 4:ox + 4 + label.shape[1]] = label[:h]
+        tick = first - first % step + (step if first % step else 0)
+        while tick <= last:
+            x = x_of(tick)
+            cv2.line(img, (x, bottom), (x, bottom + 4), black, 1)
+            cv2.putText(img, str(tick), (x - 8, bottom + 18), font, 0.4, black, 1)
+            tick += step
+        cv2.putText(img, x_label, ((left + right) // 2 - 10, bottom + 38), font, 0.45, black,
+                    1, cv2.LINE_AA)
+        for mark in marks:
+            if first <= mark <= last:
+                x = x_of(mark)
+                for y in range(top, bottom, 8):
+                    cv2.line(img, (x, y), (x, min(y + 4, bottom)), grey, 1)
+        for name, values in panel.series.items():
+            colour = _COLOURS[names.index(name) % len(_COLOURS)]
+            run: list[tuple[int, int]] = []
+            for day, value in [*zip(days, values, strict=False), (None, math.nan)]:
+                if day is not None and math.isfinite(float(value)):
+                    run.append((x_of(day), y_of(float(value))))
+                    continue
+                if len(run) > 1:
+                    cv2.polylines(img, [np.array(run, np.int32)], False, colour, 2,
+                                  cv2.LINE_AA)
+                elif run:
+                    cv2.circle(img, run[0], 2, colour, -1)
+                run = []
+    legend_top = size_px[1] + 4
+    column_w = pw * len(panels) // 3
+    for j, name in enumerate(names):
+        x, y = 70 + column_w * (j % 3), legend_top + 20 * (j // 3)
+        colour = _COLOURS[j % len(_COLOURS)]
+        cv2.line(img, (x, y), (x + 24, y), colour, 2, cv2.LINE_AA)
+        cv2.putText(img, name, (x + 30, y + 5), font, 0.45, black, 1, cv2.LINE_AA)
+    if marks:
+        x, y = 70, legend_top + 20 * ((len(names) + 2) // 3)
+        for dash in range(0, 24, 8):
+            cv2.line(img, (x + dash, y), (x + dash + 4, y), grey, 1)
+        cv2.putText(img, marks_label, (x + 30, y + 5), font, 0.45, black, 1, cv2.LINE_AA)
     if not cv2.imwrite(str(path), img):
         raise OSError(f"could not write {path}")
 
 
 def plot_cycles(results: Sequence[CycleResult], path: Path) -> None:
-    """Coverage and diversity over the days, one line per policy (like the paper's Fig. 4)."""
+    """Coverage and diversity over the days, one line per policy (like the paper's Fig. 4);
+    diversity is left out of days with no canopy (undefined)."""
+    prune_days = sorted({p.day for r in results for p in r.prunes})
     plot_series(path, [
-        ("coverage c(t)", {r.policy: [m.coverage for m in r.metrics] for r in results}),
-        ("diversity d(t)", {r.policy: [m.diversity for m in r.metrics] for r in results}),
-    ])
+        Panel("coverage c(t)", "fraction of the bed covered",
+              {r.policy: [m.coverage for m in r.metrics] for r in results}),
+        Panel("diversity d(t)", "normalised entropy (0-1)",
+              {r.policy: [m.diversity if m.coverage > 0 else math.nan for m in r.metrics]
+               for r in results}),
+    ], marks=prune_days)

@@ -117,3 +117,9 @@ def test_the_report(short_cycle: DemoRun) -> None:
         prunes = list(csv.DictReader(f))
     assert prunes and {p["status"] for p in prunes} <= {"done", "skipped", "failed"}
     assert not (out / "overlay_day20.png").exists()  # day 20 was not run
+    with (out / "table_ii.csv").open() as f:
+        table = list(csv.reader(f))
+    assert table[0][0] == "plant type" and [r[0] for r in table[-2:]] == ["diversity",
+                                                                          "coverage"]
+    for row in table[1:]:
+        assert all(v == "" or 0 <= float(v) <= 1 for v in row[1:]), row  # numbers only
