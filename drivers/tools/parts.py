@@ -319,10 +319,10 @@ class Nozzle:
         (the firmware would not read an `E` during an `F44`); the firmware's pin guard (or,
         on GPIO, a timer thread) closes the valve if this host dies meanwhile. The wait
         counts from when the on-write was sent: the off-write reaches the valve about as
-        late as the on-write did. Only where one `F44` leaves the firmware deaf for no
-        longer than the link allows in real time (an emulator whose clock runs many times
-        faster than real time, where host waits would be stretched as much) is the dose one
-        firmware-timed pulse.
+        late as the on-write did (on a GPIO pin, from when it changed). Only where one
+        `F44` leaves the firmware deaf for no longer than the link allows in real time (an
+        emulator whose clock runs many times faster than real time, where host waits would
+        be stretched as much) is the dose one firmware-timed pulse.
         """
         open_s = self.open_time_s(dose_ml)
         if isinstance(self.valve, FirmwareSwitch) and self.valve.can_pulse(open_s):
@@ -334,7 +334,10 @@ class Nozzle:
         loop = asyncio.get_running_loop()
         sent = loop.time()
         await self.open()
-        spent_s = (loop.time() - sent) * self.time_scale
+        # over the link the off-write reaches the valve about as late as the on-write did;
+        # a GPIO pin has changed by the time open() returns, so its wait counts from then
+        spent_s = ((loop.time() - sent) * self.time_scale
+                   if isinstance(self.valve, FirmwareSwitch) else 0.0)
         try:
             await self.sleep(max(open_s - spent_s, 0.0))
         finally:
