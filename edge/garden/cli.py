@@ -32,8 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"what a cut does beyond the prune rate ({', '.join(CUT_EFFECTS)}):"
                         " ideal is AlphaGardenSim's, rotary also stops the plant's growth"
                         " for 10 days (default ideal)")
-    p.add_argument("--first-prune-day", type=int, default=30)
-    p.add_argument("--prune-every", type=int, default=5, help="days between pruning sessions")
+    p.add_argument("--first-prune-day", type=int, default=None,
+                   help="first prune day (default: 30; 21 with the research set)")
+    p.add_argument("--prune-every", type=int, default=None,
+                   help="days between pruning sessions (default: 5; 1 with the research set)")
     p.add_argument("--out", type=Path, help="folder for a CSV per policy and a PNG plot")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.set_defaults(func=run_sim)
@@ -49,7 +51,10 @@ def run_sim(args: argparse.Namespace) -> int:
     params = load_parameter_set(args.params)
     cut = cut_effect(args.cut)
     policies = [make_policy(n, params, cut) for n in names]
-    schedule = PruningSchedule(args.first_prune_day, args.prune_every, max(args.days, 1))
+    default = PruningSchedule.for_params(params, args.days)
+    first = default.first_day if args.first_prune_day is None else args.first_prune_day
+    every = default.every_days if args.prune_every is None else args.prune_every
+    schedule = PruningSchedule(first, every, max(args.days, first, 1))
     results: list[CycleResult] = [
         run_cycle(placement, params, pol, seed=args.seed, days=args.days, schedule=schedule,
                   cut=cut)

@@ -45,3 +45,23 @@ def random_placement(
         x, y = points[k]
         plants.append(Plant(f"{t}_{counts[t]}", t, (round(x, 1), round(y, 1))))
     return validate_placement(Placement(bed, tuple(plants), name), name)
+
+
+def research_placement(type_names: Sequence[str], rng: np.random.Generator, *,
+                       plants: int = 20, bed: Bed | None = None,
+                       name: str = "research") -> Placement:
+    """AlphaGardenSim's own placement rule: each plant's type drawn uniformly with
+    replacement, its seed on a distinct 1 cm cell anywhere on the bed (a cell's centre),
+    so a garden may lack some types and hold several of others."""
+    bed = bed or Bed()
+    cols, rows = round(bed.width_cm), round(bed.height_cm)
+    cells = rng.choice(cols * rows, size=plants, replace=False)
+    kinds = rng.integers(0, len(type_names), size=plants)
+    counts: dict[str, int] = {}
+    placed = []
+    for cell, kind in zip(cells, kinds, strict=True):
+        t = type_names[int(kind)]
+        counts[t] = counts.get(t, 0) + 1
+        placed.append(Plant(f"{t}_{counts[t]}", t, (int(cell) % cols + 0.5,
+                                                    int(cell) // cols + 0.5)))
+    return validate_placement(Placement(bed, tuple(placed), name), name)

@@ -38,9 +38,20 @@ class PruningSchedule:
                 f" last_day={self.last_day} (need 0 <= first <= last and every >= 1)"
             )
 
+    @classmethod
+    def for_params(cls, params: ParameterSet, last_day: int) -> PruningSchedule:
+        """The schedule a parameter set's protocol uses: the paper's (day 30, every 5 days),
+        or AlphaGardenSim's analytic policy, which looks every day from day 21."""
+        if params.mechanics == "alphagarden":
+            return cls(AG_PRUNE_FIRST_DAY, 1, max(last_day, AG_PRUNE_FIRST_DAY))
+        return cls(last_day=max(last_day, 30))
+
     def is_prune_day(self, day: int) -> bool:
         return (self.first_day <= day < self.last_day
                 and (day - self.first_day) % self.every_days == 0)
+
+
+AG_PRUNE_FIRST_DAY = 21  # AlphaGardenSim: timestep > PRUNE_DELAY * 22 sector observations
 
 
 @dataclass(frozen=True)
@@ -165,6 +176,57 @@ def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
     return list(chosen.values())
 
 
+@dataclass
+class AlphaGardenAnalyticPolicy(Policy):
+    """AlphaGardenSim's analytic policy as its code does it (`baselines/analytic_policy.py`
+    160-194, `garden.py` 244-255 and 816-849): on every day it is called, the types over
+    `share_threshold` of the canopy are violations; in each sector (the plants' seeds and
+    two random points) whose 5 x 5 window, one column left of centre, has more than
+    `window_min_cells` cells of a violating type, every plant that is the tallest in at
+    least one cell of the centred 5 x 5 window is cut by `prune_rate`, whatever its type
+    (a plant can be cut by several sectors a day)."""
+
+    name: str = "analytic"
+    config: AnalyticConfig = field(default_factory=AnalyticConfig)
+
+    def decide(self, state: GardenState, sim: GardenSimulator | None = None,
+               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+        rng = rng or np.random.default_rng(state.day)
+        owner = owner_map(state)
+        plants = state.plants
+        labels = np.array([0] + [plant_catalog().label_id(p.type) for p in plants],
+                          np.uint8)[owner]
+        m = metrics_from_labels(labels, state.placement.type_names)
+        canopy = sum(m.per_type.values())
+        if canopy <= 0:
+            return []
+        over = {t for t, c in m.per_type.items() if c / canopy > self.config.share_threshold}
+        if not over:
+            return []
+        rows, cols = owner.shape
+        sectors = [p.seed_cm for p in plants] + [
+            (float(rng.uniform(7, 143)), float(rng.uniform(15, 135))) for _ in range(2)]
+        half = self.config.window_cm // 2
+        catalog = plant_catalog()
+        decisions = []
+        for x, y in sectors:
+            c, r = min(int(x), cols - 1), min(int(y), rows - 1)
+            test = labels[max(0, r - half): r + half + 1, max(0, c - half - 1): c + half]
+            hit = [t for t in over if int(np.count_nonzero(test == catalog.label_id(t)))
+                   > self.config.window_min_cells]
+            if not hit:
+                continue
+            window = owner[max(0, r - half): r + half + 1, max(0, c - half): c + half + 1]
+            for idx in np.unique(window[window > 0]):
+                plant = plants[int(idx) - 1]
+                decisions.append(PruneDecision(
+                    plant.id, self.config.prune_rate,
+                    f"{', '.join(sorted(hit))} over {self.config.share_threshold:.0%} of the "
+                    f"canopy and owning the window at ({x:.0f}, {y:.0f}) cm: {plant.id} is "
+                    "the tallest in one of its cells"))
+        return decisions
+
+
 POLICIES = ("none", "analytic", "search")
 
 
@@ -174,6 +236,8 @@ def make_policy(name: str, params: ParameterSet | None = None,
     if name == "none":
         return Policy()
     if name == "analytic":
+        if params is not None and params.mechanics == "alphagarden":
+            return AlphaGardenAnalyticPolicy()
         return AnalyticPolicy()
     if name == "search":
         return SearchPolicy(params=params, cut=cut or CUT_EFFECTS["ideal"])

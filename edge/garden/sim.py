@@ -25,6 +25,15 @@ _STAGES = (Stage.GERMINATION, Stage.GROWTH, Stage.WAITING, Stage.WILTING, Stage.
 _GERM, _GROW, _WAIT, _WILT, _DEAD = range(5)
 # A visible plant always covers at least the cell its centre lies in.
 _MIN_COVER_RADIUS_CM = 0.71
+# AlphaGardenSim's own mechanics (parameter sets with mechanics "alphagarden"), from its
+# summer-2021 garden.py: the soil gives up 1/15 of what a plant absorbs (522-578); a dose
+# adds max(0, N(0.0462, 0.0054)) vwc times ring weights 31/32 (within 4 cm) down to 1/32
+# (within 8 cm) (416-468); each day the 20 plants and 2 random points are watered.
+AG_UPTAKE_SOIL_FRACTION = 1.0 / 15.0
+AG_DOSE_GAIN_VWC = (0.0462, 0.0054)
+AG_RINGS = ((4.0, 31 / 32), (5.0, 15 / 32), (6.0, 7 / 32), (7.0, 3 / 32), (8.0, 1 / 32))
+AG_RANDOM_POINTS = 2
+AG_RANDOM_POINT_BOUNDS_CM = ((7.0, 143.0), (15.0, 135.0))
 
 
 @dataclass(frozen=True)
@@ -75,12 +84,20 @@ class GardenSimulator:
             return rng.normal(mean, sd) if n else np.zeros(0)
 
         growth = [params.growth(p.type) for p in plants]
-        self.r_max = np.maximum(1.0, draw(g.max_radius_cm for g in growth))
+        self.alphagarden = params.mechanics == "alphagarden"
+        if self.alphagarden:  # one max radius per type, drawn once (plant_presets.py 56)
+            per_type = {t: max(1.0, float(rng.normal(*params.growth(t).max_radius_cm)))
+                        for t in catalog.names if t in params.types}
+            self.r_max = np.array([per_type[p.type] for p in plants], dtype=np.float64)
+        else:
+            self.r_max = np.maximum(1.0, draw(g.max_radius_cm for g in growth))
         self.c1 = np.maximum(1e-6, draw(g.c1 for g in growth))
         germination = draw(g.germination_days for g in growth)
         maturation = draw(g.maturation_days for g in growth)
         self.germination_day = np.maximum(1, np.round(germination)).astype(np.int64)
-        self.growth_days = np.maximum(1, np.round(maturation - germination)).astype(np.int64)
+        grow = np.trunc(maturation - germination) if self.alphagarden else np.round(
+            maturation - germination)  # AlphaGardenSim: int(maturation - germination)
+        self.growth_days = np.maximum(1, grow).astype(np.int64)
         self.waiting_days = np.maximum(1, np.round(draw([c.waiting_days] * n))).astype(np.int64)
         self.wilting_days = np.maximum(1, np.round(draw([c.wilting_days] * n))).astype(np.int64)
         self.stage = np.full(n, _GERM, dtype=np.int64)
@@ -105,6 +122,7 @@ class GardenSimulator:
         self.last_water_vwc_cells = np.zeros(n)
         self.total_water_ml = 0.0
         self._irrigation_cache: dict[tuple[Irrigation, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._ring_cache: dict[tuple[float, float], np.ndarray] = {}
 
     # ----- construction from an observation -----
 
@@ -157,6 +175,11 @@ class GardenSimulator:
         """Advance one day; `irrigation` defaults to one dose at every plant's seed."""
         if irrigation is None:
             irrigation = [Irrigation(p.seed_cm[0], p.seed_cm[1]) for p in self.placement.plants]
+            if self.alphagarden:
+                (x0, x1), (y0, y1) = AG_RANDOM_POINT_BOUNDS_CM
+                irrigation += [Irrigation(float(self.rng.uniform(x0, x1)),
+                                          float(self.rng.uniform(y0, y1)))
+                               for _ in range(AG_RANDOM_POINTS)]
         self._advance_stages()
         watered = self._irrigate(irrigation)
         covers, visible = self._covers()
@@ -204,6 +227,8 @@ class GardenSimulator:
         self.radius[i] = 0.0
 
     def _irrigate(self, irrigation: Sequence[Irrigation]) -> np.ndarray:
+        if self.alphagarden:
+            return self._irrigate_alphagarden(irrigation)
         w = self.params.water
         key = tuple(irrigation)
         cached = self._irrigation_cache.get(key)
@@ -213,6 +238,28 @@ class GardenSimulator:
         added_vwc, watered = cached
         self.total_water_ml += sum(max(0.0, d.dose_ml) for d in irrigation)
         self.vwc = np.minimum(self.vwc + added_vwc, w.max_vwc)
+        return watered
+
+    def _irrigate_alphagarden(self, irrigation: Sequence[Irrigation]) -> np.ndarray:
+        """AlphaGardenSim's dose: a random gain times ring weights, wherever the dose is
+        given (its mL only count in total_water_ml); the cells it wet."""
+        w = self.params.water
+        watered = np.zeros((self.rows, self.cols), dtype=bool)
+        for dose in irrigation:
+            if dose.dose_ml <= 0:
+                continue
+            key = (dose.x_cm, dose.y_cm)
+            weights = self._ring_cache.get(key)
+            if weights is None:
+                d = np.hypot(self._xx - dose.x_cm, self._yy - dose.y_cm)
+                weights = np.zeros((self.rows, self.cols))
+                for radius, weight in reversed(AG_RINGS):
+                    weights[d <= radius] = weight
+                self._ring_cache[key] = weights
+            gain = max(0.0, float(self.rng.normal(*AG_DOSE_GAIN_VWC)))
+            self.vwc = np.minimum(self.vwc + gain * weights, w.max_vwc)
+            watered |= weights > 0
+            self.total_water_ml += dose.dose_ml
         return watered
 
     def _irrigation_pattern(
@@ -290,14 +337,26 @@ class GardenSimulator:
     ) -> np.ndarray:
         w = self.params.water
         taken = np.zeros(len(self.ids))
-        for i in np.argsort(-self.height, kind="stable"):
+        # AlphaGardenSim serves a cell's plants in random order while the cell holds more
+        # than the wilting point, each the smaller of the cell's water and desired / cells,
+        # and the soil gives up 1/15 of it; polyprune serves the tallest first and conserves
+        # water above the wilting point
+        order = (self.rng.permutation(len(self.ids)) if self.alphagarden
+                 else np.argsort(-self.height, kind="stable"))
+        for i in order:
             cover = covers[i]
             if not visible[i] or cover is None or cells[i] == 0 or desired[i] <= 0:
                 continue
             vwc, m = self.vwc[cover.rows, cover.cols], cover.mask
-            available = np.clip(vwc[m] - w.wilting_point_vwc, 0, None)
-            take = np.minimum(desired[i] / cells[i], available)
-            vwc[m] -= take
+            if self.alphagarden:
+                here = vwc[m]
+                take = np.where(here > w.wilting_point_vwc,
+                                np.minimum(desired[i] / cells[i], here), 0.0)
+                vwc[m] = here - take * AG_UPTAKE_SOIL_FRACTION
+            else:
+                available = np.clip(vwc[m] - w.wilting_point_vwc, 0, None)
+                take = np.minimum(desired[i] / cells[i], available)
+                vwc[m] -= take
             taken[i] = take.sum()
         return taken
 

@@ -6,6 +6,7 @@ import json
 from functools import cache
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -109,6 +110,9 @@ class ParameterSet(BaseModel):
     water: WaterModel
     types: dict[str, TypeGrowth]
     fit: dict[str, object] | None = None
+    mechanics: Literal["polyprune", "alphagarden"] = Field(
+        "polyprune", description="alphagarden: AlphaGardenSim's own water uptake, irrigation, "
+        "per-type radius draws, stage days and analytic policy (see edge.garden.alphagarden)")
 
     def growth(self, type_name: str) -> TypeGrowth:
         try:

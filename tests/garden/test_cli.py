@@ -24,7 +24,9 @@ def test_json(capsys):
                  "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert len(doc["analytic"]["daily"]) == 31
-    assert all(p["day"] == 30 for p in doc["analytic"]["prunes"])
+    # the research set's analytic policy looks every day from day 21, as AlphaGardenSim's
+    assert doc["analytic"]["prunes"] and all(21 <= p["day"] <= 31
+                                              for p in doc["analytic"]["prunes"])
 
 
 def test_the_cut_effect_is_chosen_and_named(capsys):
