@@ -289,6 +289,8 @@ class GardenSimulator:
     def _covers(self) -> tuple[list[Cover | None], np.ndarray]:
         """Each plant's cover (None when not visible), and which plants are visible."""
         visible = (self.stage >= _GROW) & (self.stage <= _WILT) & (self.radius > 0)
+        if self.alphagarden:  # a seed is in its cell's `nearby` set from the start: it
+            visible |= self.stage == _GERM  # takes light and water there (garden.py 180)
         reach = np.maximum(self.radius, _MIN_COVER_RADIUS_CM).astype(np.float32)
         covers: list[Cover | None] = []
         for i in range(len(self.ids)):
@@ -363,6 +365,8 @@ class GardenSimulator:
     def _grow(self, light: np.ndarray, cells: np.ndarray, taken: np.ndarray) -> None:
         c = self.params.constants
         growing = (self.stage == _GROW) & (self.recovery_days == 0)
+        if self.alphagarden:  # a plant appears at the end of its germination: it grows
+            growing &= self.days_in_stage > 0  # from the next day (plant_stage.py 86-95)
         self.recovery_days = np.maximum(0, self.recovery_days - 1)
         lit = np.divide(light, cells, out=np.zeros_like(light), where=cells > 0)
         u = np.clip(lit, c.k1, c.k2)

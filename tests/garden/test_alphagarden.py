@@ -103,3 +103,23 @@ def test_the_research_placement_draws_types_with_replacement_on_distinct_cells()
     kinds = [len({p.type for p in research_placement(names, np.random.default_rng(s)).plants})
              for s in range(20)]
     assert min(kinds) < 10  # some gardens lack a type, as the research code's do
+
+
+def test_a_seed_covers_its_own_cell_and_drinks_there_before_it_appears(research) -> None:
+    placement = research_placement(plant_catalog().names, np.random.default_rng(3))
+    sim = GardenSimulator(placement, research, seed=3)
+    sim.step()
+    assert (sim.stage == 0).all()  # all still germinating on day 1
+    assert sim.metrics().coverage == pytest.approx(20 / 22500)  # AlphaGardenSim's day 1
+    assert sim.last_water_vwc_cells.min() > 0  # each seed took water from its cell
+    assert (sim.radius == 0).all()  # and did not grow
+
+
+def test_a_plant_grows_from_the_day_after_it_appears(research) -> None:
+    sim = GardenSimulator(_garden(("kale_1", "kale", 75.5, 75.5)), research, seed=1)
+    while sim.stage[0] == 0:
+        sim.step()
+    appeared = float(sim.radius[0])
+    assert appeared > 0 and sim.days_in_stage[0] == 0
+    sim.step()
+    assert sim.radius[0] > appeared

@@ -51,10 +51,10 @@ def test_search_picks_a_rate_from_its_list():
 
 
 def test_pruning_raises_diversity_and_costs_coverage_over_a_cycle():
-    params = load_parameter_set("research")
+    params = load_parameter_set("calibrated")  # the product's set, fitted to the real garden
     p = load_placement("paper-20")
     free = run_cycle(p, params, make_policy("none"), seed=0, days=60)
-    pruned = run_cycle(p, params, make_policy("analytic"), seed=0, days=60)
+    pruned = run_cycle(p, params, make_policy("analytic", params), seed=0, days=60)
     assert pruned.prunes and {r.day for r in pruned.prunes} <= {30, 35, 40, 45, 50, 55}
     assert pruned.final.coverage < free.final.coverage
     assert pruned.final.diversity > free.final.diversity

@@ -123,6 +123,8 @@ def test_wilting_then_death(params):
 def _light_by_sorting(sim: GardenSimulator) -> tuple[np.ndarray, np.ndarray]:
     """Light per plant and each cell's owner, by ranking every cell's covers by height."""
     visible = (sim.stage >= 1) & (sim.stage <= 3) & (sim.radius > 0)  # growth .. wilting
+    if sim.alphagarden:
+        visible |= sim.stage == 0  # AlphaGardenSim's seeds cover their own cell
     reach = np.where(visible, np.maximum(sim.radius, 0.71), -1.0).astype(np.float32)
     masks = sim.dist <= reach[:, None, None]
     vis = np.flatnonzero(visible)
