@@ -10,28 +10,17 @@ from collections.abc import Callable, Sequence
 
 from edge.errors import UserError
 
-# Modules that add subcommands: each has `register(subparsers)`; the parser stores the handler
-# in `func`, which takes the parsed namespace and returns an exit status.
-REGISTRARS: tuple[str, ...] = (
-    "edge.garden.cli",
-    "drivers.farmbot.cli",
-    "drivers.tools.cli",
-    "edge.tracking.cli",
-    "edge.perception.cli",
-    "edge.app.cli",
-)
-# the modules each subcommand needs: a run of one imports only those (start-up time: the
-# service's and the hardware's modules are not needed to simulate a garden)
-COMMAND_REGISTRARS: dict[str, tuple[str, ...]] = {
-    "sim": ("edge.garden.cli",),
-    "farmbot": ("drivers.farmbot.cli",),
-    "hw": ("drivers.farmbot.cli", "drivers.tools.cli"),
-    "track": ("edge.tracking.cli",),
-    "segment": ("edge.perception.cli",),
-    "run": ("edge.app.cli",),
-    "demo": ("edge.app.cli",),
-    "check-config": ("edge.app.cli",),
-    "journal": ("edge.app.cli",),
+# Modules that add subcommands, with the subcommands each adds: each has
+# `register(subparsers)`; the parser stores the handler in `func`, which takes the parsed
+# namespace and returns an exit status. A run of one subcommand imports only its modules
+# (start-up time: simulating a garden needs neither the service nor the hardware).
+REGISTRARS: dict[str, tuple[str, ...]] = {
+    "edge.garden.cli": ("sim",),
+    "drivers.farmbot.cli": ("farmbot", "hw"),
+    "drivers.tools.cli": ("hw",),
+    "edge.tracking.cli": ("track",),
+    "edge.perception.cli": ("segment",),
+    "edge.app.cli": ("run", "demo", "check-config", "journal"),
 }
 
 
@@ -50,13 +39,14 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The polyprune parser: with `argv`, only the subcommand it names when that is known
-    (COMMAND_REGISTRARS), otherwise every subcommand."""
+    (REGISTRARS), otherwise every subcommand."""
     parser = _Parser(prog="polyprune", description=__doc__)
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more logging (-vv: debug)")
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     command = _command_of(argv) if argv is not None else None
-    for name in COMMAND_REGISTRARS.get(command or "", REGISTRARS):
+    modules = [m for m, commands in REGISTRARS.items() if command in commands] or REGISTRARS
+    for name in modules:
         importlib.import_module(name).register(subparsers)
     return parser
 

@@ -9,7 +9,7 @@ replacement, seeds anywhere on the 150 x 150 cm bed; not the research code's ran
 so the gardens are other draws of the same distribution), 60 days of the `none` and the
 `analytic` policy, and prints coverage and diversity at days 30 and 60 (mean, worst and
 best over the seeds) beside the reference's mean and seed-to-seed range, and whether the
-mean lies within 0.05 of that range (issue 18's criterion).
+mean lies within 0.05 of that range (issue 18's criterion); exit status 1 when one does not.
 
     python tools/compare_alphagarden.py [--seeds 10] [--params research] [--days 30 60]
 """
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{lo:6.3f}-{hi:6.3f}  {'yes' if ok else 'NO'}")
     print(f"{misses} of {2 * 2 * len(args.days)} figures outside the reference's range "
           f"+- {TOLERANCE}")
-    return 0
+    return 1 if misses else 0
 
 
 if __name__ == "__main__":

@@ -142,10 +142,10 @@ async def run_demo(options: DemoOptions,
                    progress: Callable[[list[HalfRun]], None] | None = None) -> DemoRun:
     """Run both halves to the end of day `options.days`; the stopped runs."""
     options.out.mkdir(parents=True, exist_ok=True)
-    for name, half, policy in HALVES:
+    configs = [half_config(options, name, half, policy) for name, half, policy in HALVES]
+    for config in configs:
         # a fresh cycle each run: the twin's journal and its archived renders go together
         # (an empty journal beside an earlier run's images is refused as a lost journal)
-        config = half_config(options, name, half, policy)
         journal = config.journal_path
         for stale in (journal, journal.with_suffix(".sqlite-wal"),
                       journal.with_suffix(".sqlite-shm")):
@@ -154,8 +154,7 @@ async def run_demo(options: DemoOptions,
     started = time.perf_counter()
     runs: list[HalfRun] = []
     try:
-        for name, half, policy in HALVES:
-            config = half_config(options, name, half, policy)
+        for (name, half, policy), config in zip(HALVES, configs, strict=True):
             clock = SimClock(_start_time(options), 0.0, auto_advance=True)
             app = await build_app(config, clock=clock)
             run = HalfRun(name, half, policy, app)

@@ -291,20 +291,17 @@ def write_report(run: DemoRun) -> Path:
     unpruned, pruned = halves
     days = sorted(set(unpruned.pipeline) | set(pruned.pipeline))
 
-    def series(half: HalfReport, source: str, key: str) -> list[float]:
-        data = half.pipeline if source == "pipeline" else half.truth
+    def series(data: dict[int, dict[str, Any]], key: str) -> list[float]:
+        """`key` of each day in `data` (NaN where not measured)."""
         return [float(data.get(d, {}).get(key, float("nan"))) for d in days]
-
-    def disk_series(half: HalfReport, key: str) -> list[float]:
-        return [float(half.disks_truth.get(d, {}).get(key, float("nan"))) for d in days]
 
     panels = []
     for key, title, y_label in (("coverage", "coverage c(t)", "fraction of the bed covered"),
                                 ("diversity", "diversity d(t)", "normalised entropy (0-1)")):
         panels.append(Panel(title, y_label, {
-            f"{h.name}": series(h, "pipeline", key) for h in halves} | {
-            f"{h.name} (image truth)": series(h, "truth", key) for h in halves} | {
-            f"{h.name} (true disks)": disk_series(h, key) for h in halves}))
+            f"{h.name}": series(h.pipeline, key) for h in halves} | {
+            f"{h.name} (image truth)": series(h.truth, key) for h in halves} | {
+            f"{h.name} (true disks)": series(h.disks_truth, key) for h in halves}))
     plot_series(out / "coverage_diversity.png", panels, days,
                 marks=sorted({int(p["day"]) for p in pruned.prunes}))
 

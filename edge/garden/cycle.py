@@ -55,7 +55,8 @@ def run_cycle(
     schedule: PruningSchedule | None = None,
     cut: CutEffect | None = None,
 ) -> CycleResult:
-    """Grow `placement` for `days` days, pruning on the schedule's days as `policy` decides;
+    """Grow `placement` for `days` days, pruning on the schedule's days (by default the
+    parameter set's protocol, PruningSchedule.for_params) as `policy` decides;
     `cut` is what each cut does beyond the rate (default: AlphaGardenSim's ideal cut).
 
     The garden (plant parameters, soil, evaporation) depends on `seed` only, so different
@@ -63,7 +64,7 @@ def run_cycle(
     """
     if days < 1:
         raise UserError(f"the number of days must be at least 1, got {days}")
-    schedule = schedule or PruningSchedule(last_day=max(days, 1))
+    schedule = schedule or PruningSchedule.for_params(params, days)
     cut = cut or CUT_EFFECTS["ideal"]
     sim = GardenSimulator(placement, params, seed)
     policy_rng = np.random.default_rng([seed, 7919])

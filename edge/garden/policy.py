@@ -18,7 +18,7 @@ import numpy as np
 from edge.errors import UserError
 from edge.garden.cuts import CUT_EFFECTS, CutEffect, cut_plant
 from edge.garden.metrics import metrics_from_labels, owner_map
-from edge.garden.sim import GardenSimulator
+from edge.garden.sim import AG_RANDOM_POINT_BOUNDS_CM, AG_RANDOM_POINTS, GardenSimulator
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
 
@@ -137,18 +137,27 @@ class SearchPolicy(Policy):
         return best[1] if best else []
 
 
+def over_represented(state: GardenState, owner: np.ndarray, threshold: float
+                     ) -> tuple[np.ndarray, dict[str, float], set[str]]:
+    """For the canopy `owner` (plant index + 1 per cell, 0 soil): the type label of each
+    cell, each type's share of the canopy, and the types whose share is over `threshold`
+    (none without a canopy)."""
+    labels = np.array([0] + [plant_catalog().label_id(p.type) for p in state.plants],
+                      np.uint8)[owner]
+    m = metrics_from_labels(labels, state.placement.type_names)
+    canopy = sum(m.per_type.values())
+    if canopy <= 0:
+        return labels, {}, set()
+    shares = {t: c / canopy for t, c in m.per_type.items()}
+    return labels, shares, {t for t, s in shares.items() if s > threshold}
+
+
 def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
                   rng: np.random.Generator) -> list[PruneDecision]:
     """The analytic selection: plants of over-represented types owning their sector's window."""
     owner = owner_map(state)
     plants = state.plants
-    labels = np.array([0] + [plant_catalog().label_id(p.type) for p in plants], np.uint8)[owner]
-    m = metrics_from_labels(labels, state.placement.type_names)
-    canopy = sum(m.per_type.values())
-    if canopy <= 0:
-        return []
-    shares = {t: c / canopy for t, c in m.per_type.items()}
-    over = {t for t, s in shares.items() if s > config.share_threshold}
+    _, shares, over = over_represented(state, owner, config.share_threshold)
     if not over:
         return []
     rows, cols = owner.shape
@@ -192,28 +201,25 @@ class AlphaGardenAnalyticPolicy(Policy):
     def decide(self, state: GardenState, sim: GardenSimulator | None = None,
                rng: np.random.Generator | None = None) -> list[PruneDecision]:
         rng = rng or np.random.default_rng(state.day)
-        owner = owner_map(state)
+        # the simulator's own canopy when there is one (seeds cover their cell there)
+        owner = sim.last_owner if sim is not None else owner_map(state)
         plants = state.plants
-        labels = np.array([0] + [plant_catalog().label_id(p.type) for p in plants],
-                          np.uint8)[owner]
-        m = metrics_from_labels(labels, state.placement.type_names)
-        canopy = sum(m.per_type.values())
-        if canopy <= 0:
-            return []
-        over = {t for t, c in m.per_type.items() if c / canopy > self.config.share_threshold}
+        labels, _, over = over_represented(state, owner, self.config.share_threshold)
         if not over:
             return []
         rows, cols = owner.shape
+        (x0, x1), (y0, y1) = AG_RANDOM_POINT_BOUNDS_CM
         sectors = [p.seed_cm for p in plants] + [
-            (float(rng.uniform(7, 143)), float(rng.uniform(15, 135))) for _ in range(2)]
+            (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)))
+            for _ in range(AG_RANDOM_POINTS)]
         half = self.config.window_cm // 2
-        catalog = plant_catalog()
+        over_labels = {t: plant_catalog().label_id(t) for t in over}
         decisions = []
         for x, y in sectors:
             c, r = min(int(x), cols - 1), min(int(y), rows - 1)
             test = labels[max(0, r - half): r + half + 1, max(0, c - half - 1): c + half]
-            hit = [t for t in over if int(np.count_nonzero(test == catalog.label_id(t)))
-                   > self.config.window_min_cells]
+            hit = [t for t, label in over_labels.items()
+                   if int(np.count_nonzero(test == label)) > self.config.window_min_cells]
             if not hit:
                 continue
             window = owner[max(0, r - half): r + half + 1, max(0, c - half): c + half + 1]

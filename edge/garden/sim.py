@@ -122,7 +122,6 @@ class GardenSimulator:
         self.last_water_vwc_cells = np.zeros(n)
         self.total_water_ml = 0.0
         self._irrigation_cache: dict[tuple[Irrigation, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self._ring_cache: dict[tuple[float, float], np.ndarray] = {}
 
     # ----- construction from an observation -----
 
@@ -245,20 +244,23 @@ class GardenSimulator:
         given (its mL only count in total_water_ml); the cells it wet."""
         w = self.params.water
         watered = np.zeros((self.rows, self.cols), dtype=bool)
+        reach = AG_RINGS[-1][0]
         for dose in irrigation:
             if dose.dose_ml <= 0:
                 continue
-            key = (dose.x_cm, dose.y_cm)
-            weights = self._ring_cache.get(key)
-            if weights is None:
-                d = np.hypot(self._xx - dose.x_cm, self._yy - dose.y_cm)
-                weights = np.zeros((self.rows, self.cols))
-                for radius, weight in reversed(AG_RINGS):
-                    weights[d <= radius] = weight
-                self._ring_cache[key] = weights
+            # the rings' box: outside it a dose adds nothing
+            rows = slice(max(0, math.floor(dose.y_cm - reach)),
+                         min(self.rows, math.ceil(dose.y_cm + reach) + 1))
+            cols = slice(max(0, math.floor(dose.x_cm - reach)),
+                         min(self.cols, math.ceil(dose.x_cm + reach) + 1))
+            d = np.hypot(self._xx[rows, cols] - dose.x_cm, self._yy[rows, cols] - dose.y_cm)
+            weights = np.zeros(d.shape)
+            for radius, weight in reversed(AG_RINGS):
+                weights[d <= radius] = weight
             gain = max(0.0, float(self.rng.normal(*AG_DOSE_GAIN_VWC)))
-            self.vwc = np.minimum(self.vwc + gain * weights, w.max_vwc)
-            watered |= weights > 0
+            box = self.vwc[rows, cols]
+            np.minimum(box + gain * weights, w.max_vwc, out=box)
+            watered[rows, cols] |= weights > 0
             self.total_water_ml += dose.dose_ml
         return watered
 

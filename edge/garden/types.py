@@ -112,7 +112,8 @@ class ParameterSet(BaseModel):
     fit: dict[str, object] | None = None
     mechanics: Literal["polyprune", "alphagarden"] = Field(
         "polyprune", description="alphagarden: AlphaGardenSim's own water uptake, irrigation, "
-        "per-type radius draws, stage days and analytic policy (see edge.garden.alphagarden)")
+        "per-type radius draws, stage days and analytic policy (the AG_ constants and "
+        "branches of edge.garden.sim, edge.garden.policy.AlphaGardenAnalyticPolicy)")
 
     def growth(self, type_name: str) -> TypeGrowth:
         try:

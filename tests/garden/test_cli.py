@@ -71,10 +71,11 @@ def test_sim_imports_neither_the_service_nor_the_hardware_nor_opencv():
 
 
 def test_every_subcommand_is_registered_without_a_command_and_for_its_own():
-    from edge.cli import COMMAND_REGISTRARS, build_parser
+    from edge.cli import REGISTRARS, build_parser
 
+    commands = {c for names in REGISTRARS.values() for c in names}
     every = build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
-    assert set(every) == set(COMMAND_REGISTRARS)
-    for command in COMMAND_REGISTRARS:
+    assert set(every) == commands  # a module adding one REGISTRARS does not list fails
+    for command in commands:
         own = build_parser([command])._subparsers._group_actions[0].choices  # type: ignore
         assert command in own
