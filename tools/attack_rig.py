@@ -460,8 +460,7 @@ def start_board(config: AppConfig, link_path: Path, time_scale: float, *,
     its own thread, with the tool rack, a depth sensor over the flat canopy and a
     PhysicalWatch attached; booted."""
     hw = config.hardware
-    geometry = Geometry(x_length_mm=hw.x_max_mm, y_length_mm=hw.y_max_mm,
-                        z_length_mm=max(600.0, 100.0 - hw.z_soil_mm))
+    geometry = Geometry.for_limits(hw.x_max_mm, hw.y_max_mm, hw.z_soil_mm)
     board = EmulatorThread(EmulatorOptions(time_scale=time_scale, geometry=geometry,
                                            reset_on_open=reset_on_open).build(),
                            link_path=link_path)

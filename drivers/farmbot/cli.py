@@ -250,7 +250,9 @@ async def _hw_gantry(
     async with contextlib.AsyncExitStack() as stack:
         port = args.port
         if port == "emulator":
-            server = PtyServer(EmulatorOptions(time_scale=args.time_scale).build())
+            geometry = Geometry.for_limits(limits.x_max_mm, limits.y_max_mm, limits.z_soil_mm)
+            server = PtyServer(EmulatorOptions(time_scale=args.time_scale,
+                                               geometry=geometry).build())
             port = await server.start()
             stack.push_async_callback(server.stop)
             step("emulator", path=port)

@@ -180,6 +180,12 @@ class Geometry:
     z_length_mm: float = 600.0
     start_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    @classmethod
+    def for_limits(cls, x_max_mm: float, y_max_mm: float, z_soil_mm: float) -> Geometry:
+        """A machine as long as a gantry's soft limits (mm), with 10 cm below the soil."""
+        return cls(x_length_mm=x_max_mm, y_length_mm=y_max_mm,
+                   z_length_mm=max(600.0, 100.0 - z_soil_mm))
+
     def travel_mm(self, index: int) -> tuple[float, float]:
         """(low, high) hard stops of axis `index` in mm."""
         if index == 2:

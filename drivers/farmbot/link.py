@@ -849,12 +849,14 @@ class FarmbotLink:
             return
         loop = asyncio.get_running_loop()
         end = tx.deadline
-        if tx.code in MOTION_CODES:
-            self._write_raw(b"@")
+        aborted = tx.code in MOTION_CODES and self._write_raw(b"@")
+        if aborted:
             end = min(end, loop.time() + self.config.stop_timeout_s)
         while not tx.future.done() and (remaining := end - loop.time()) > 0:
             with contextlib.suppress(asyncio.CancelledError):  # raised once, by the caller
                 await asyncio.wait([tx.future], timeout=remaining)
+        if aborted:  # an '@' that came after the move's end would start the next line
+            self._write_raw(b"\n")
 
     async def _recover(
         self,

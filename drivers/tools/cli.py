@@ -44,7 +44,7 @@ from pydantic import ValidationError
 
 from drivers.farmbot import params as P
 from drivers.farmbot.cli import add_machine_arguments, check_port, limits_of
-from drivers.farmbot.emulator import EmulatorOptions
+from drivers.farmbot.emulator import EmulatorOptions, Geometry
 from drivers.farmbot.errors import FarmbotError, LimitError
 from drivers.farmbot.gantry import Gantry, GantryLimits
 from drivers.farmbot.link import FarmbotLink, LinkConfig
@@ -265,7 +265,9 @@ async def _hw_part(args: argparse.Namespace, config: ToolsConfig, limits: Gantry
         emulated = port == "emulator"
         server = None
         if emulated:
-            server = PtyServer(EmulatorOptions(time_scale=args.time_scale).build())
+            geometry = Geometry.for_limits(limits.x_max_mm, limits.y_max_mm, limits.z_soil_mm)
+            server = PtyServer(EmulatorOptions(time_scale=args.time_scale,
+                                               geometry=geometry).build())
             port = await server.start()
             stack.push_async_callback(server.stop)
         safe_pins, safe_servos = safe_outputs(config)

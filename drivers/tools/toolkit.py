@@ -286,8 +286,11 @@ class ToolKit:
     def force_safe_now(self) -> None:
         """Synchronously drive every GPIO part safe (firmware parts: see emergency_stop)."""
         for guarded in (getattr(self, "rotary", None), getattr(self, "nozzle", None)):
-            if guarded is not None:  # absent when construction failed early
-                guarded.force_safe_now()
+            try:  # absent when construction failed early; a failure spares the rest
+                if guarded is not None:
+                    guarded.force_safe_now()
+            except Exception:
+                log.exception("forcing %s safe failed", guarded)
         for part in self._parts:
             try:
                 part.force_safe_now()

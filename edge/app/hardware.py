@@ -142,8 +142,7 @@ class Hardware:
                 self._link_dir = tempfile.TemporaryDirectory(prefix="polyprune-farmbot-")
                 link_path = Path(self._link_dir.name) / "ttyFARMBOT"
             # the emulated machine is as long as the configured gantry travel
-            geometry = Geometry(x_length_mm=hw.x_max_mm, y_length_mm=hw.y_max_mm,
-                                z_length_mm=max(600.0, 100.0 - hw.z_soil_mm))
+            geometry = Geometry.for_limits(hw.x_max_mm, hw.y_max_mm, hw.z_soil_mm)
             self.emulator = EmulatorOptions(time_scale=hw.time_scale, geometry=geometry).build()
             self.server = PtyServer(self.emulator, link_path=link_path)
             await self.server.start()
