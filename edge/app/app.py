@@ -113,6 +113,7 @@ class GardenApp:
         self.commands = CommandHandler(self, self._reply)
         self._action: asyncio.Task[Any] | None = None
         self._step: asyncio.Future[Any] | None = None
+        self._aborted_step: asyncio.Future[Any] | None = None  # the step a pause aborted
         self._resume = asyncio.Event()
         self._resume.set()
         self.transitioned = asyncio.Event()
@@ -392,6 +393,7 @@ class GardenApp:
         self._resume.clear()
         self.machine.to(AppState.PAUSED, "pause command")
         if was == AppState.PRUNING and self._step is not None and not self._step.done():
+            self._aborted_step = self._step
             self.machinery.abort_motion()
 
     def resume(self) -> None:
@@ -470,17 +472,20 @@ class GardenApp:
 
     async def tool_step(self, coro: Awaitable[T]) -> T:
         """Run one tool sequence; one that a pause aborted raises Paused (after the sequence
-        made itself safe); an e-stop or stop cancels the whole action."""
+        made itself safe), any other failure is its own, paused or not; an e-stop or stop
+        cancels the whole action."""
         step = asyncio.ensure_future(coro)
         self._step = step
         try:
             return await step
         except (SequenceFailed, FarmbotError) as exc:
-            if self.machine.state == AppState.PAUSED:
+            if self._aborted_step is step:
                 raise Paused(str(exc)) from exc
             raise
         finally:
             self._step = None
+            if self._aborted_step is step:
+                self._aborted_step = None
 
     def why_cancelled(self) -> str:
         """Why the action was cancelled."""

@@ -16,7 +16,7 @@ from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed, ToolError
 from drivers.tools.records import STEP_HOOK
 from drivers.tools.toolkit import short_path
-from edge.app.context import GardenContext, Paused, worth_another_try
+from edge.app.context import GardenContext, worth_another_try
 from edge.app.journal import action_key, manual_stamp
 from edge.app.machine import AppState
 
@@ -65,15 +65,6 @@ class IrrigationJob:
                 try:
                     record = await garden.tool_step(garden.machinery.irrigate(
                         {plant.id: plant.seed_cm}, dose, half=half))
-                except Paused:
-                    if await self._valve_may_have_opened(key, "cancelled"):
-                        await journal.run(journal.journal.finish, key, "interrupted",
-                                          error="paused while the valve may have been open: "
-                                                "not given again")
-                        skipped.append(plant.id)
-                        break
-                    await journal.run(journal.journal.finish, key, "cancelled", error="paused")
-                    continue
                 except asyncio.CancelledError:
                     await journal.run(journal.journal.finish, key, "cancelled",
                                       error=garden.why_cancelled())

@@ -8,6 +8,8 @@ import asyncio
 import json
 from pathlib import Path
 
+import pytest
+
 from drivers.camera import DirectorySource
 from drivers.farmbot.pins import PinWrite
 from edge.app.machine import AppState
@@ -254,3 +256,31 @@ async def test_days_run_through_on_an_auto_advancing_clock(make_app, probe: Prob
     summary = await probe.wait_for("/event", lambda m: m.json()["type"] == "day summary"
                                    and m.json()["day"] == 30)
     assert summary.json()["water_ml"] == 800.0 and summary.json()["prunes"] == len(done)
+
+
+async def test_only_the_step_a_pause_aborted_is_taken_for_a_pause(make_app) -> None:
+    """A tool sequence that fails on its own while the garden is paused (a dose, which a
+    pause lets finish) is a failure, not a pause: it is journaled as what happened."""
+    from drivers.farmbot.errors import LinkLost
+    from edge.app.context import Paused
+
+    app = await make_app(local(31, 12, 5))
+    await until(lambda: app.machine.state == AppState.IDLE)
+
+    async def fails() -> None:
+        raise LinkLost("the USB cable came out")
+
+    app.machine.to(AppState.IRRIGATING, "test: a dose")
+    app.pause()
+    with pytest.raises(LinkLost):
+        await app.tool_step(fails())
+
+    async def aborted() -> None:
+        app._aborted_step = app._step  # what pause() records when it aborts a cut's move
+        raise LinkLost("move aborted (@)")
+
+    with pytest.raises(Paused):
+        await app.tool_step(aborted())
+    assert app._aborted_step is None
+    app.resume()
+    app.machine.to(AppState.IDLE, "test over")
