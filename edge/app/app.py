@@ -38,9 +38,10 @@ import logging
 from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
-from drivers.camera import CameraSource, Capture
+from drivers.camera import CameraSource
 from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import SequenceFailed
+from drivers.tools.rack import UNKNOWN
 from edge.app.clock import Clock
 from edge.app.command_handler import CommandHandler
 from edge.app.config import AppConfig
@@ -155,7 +156,7 @@ class GardenApp:
             mounted = await self.tool_keeper.restore()
             if self.machine.state == AppState.STARTING:  # not e-stopped meanwhile (retained)
                 self.machine.to(AppState.IDLE, "hardware up")
-                if mounted not in (None, "?"):  # left there by the last run: back to the rack
+                if mounted not in (None, UNKNOWN):  # left there by the last run: back to the rack
                     self._begin(self.tool_keeper.put_back("a restart found it on the UTM"))
             else:
                 log.warning("%s during the start: it holds until unlock",
@@ -198,23 +199,13 @@ class GardenApp:
 
     async def _return_tool_on_stop(self) -> None:
         """The tool on the UTM back to its rack before the hardware closes (at most
-        service.return_tool_s): the next start finds the mount empty. A tool whose mount
-        was cut short (the stop cancelled it) is identified with the pin first."""
-        tool = self.machinery.tool_on_mount()
-        if tool is None:
-            return
-        if tool == "?":
-            tool = "the tool on the UTM"
+        service.return_tool_s, ToolKeeper.put_back): the next start finds the mount empty."""
         limit_s = self.config.service.return_tool_s
         try:
-            await asyncio.wait_for(self.machinery.return_tool(), limit_s)
-            log.info("%s returned to its slot before stopping", tool)
+            await asyncio.wait_for(self.tool_keeper.put_back("the service stopping"), limit_s)
         except TimeoutError:
-            log.error("returning %s took longer than %.0f s: it stays on the UTM (the "
-                      "next start returns it)", tool, limit_s)
-        except Exception as exc:
-            log.error("returning %s before stopping failed: %s (the next start returns it)",
-                      tool, exc)
+            log.error("returning the tool took longer than %.0f s: it stays on the UTM (the "
+                      "next start returns it)", limit_s)
 
     # -- state and reporting ---------------------------------------------------------------
 
@@ -253,7 +244,7 @@ class GardenApp:
             return (f"{self._link_fault or 'fault'}: the service clears it itself when the "
                     "link is healthy again; if it does not, check the USB cable and the "
                     "board's power, then send cmd/unlock")
-        if tool == "?":
+        if tool == UNKNOWN:
             return ('a tool is on the UTM but which one is unknown: name it with cmd/tool '
                     '{"mounted": NAME}, or take it off and send {"mounted": null}')
         waiting = self.operator.waiting()
@@ -359,20 +350,12 @@ class GardenApp:
         """Water the garden (IrrigationJob.irrigate)."""
         return await self.irrigation.irrigate(day, plants, dose_ml, manual=manual)
 
-    async def capture(self, day: int) -> Capture | None:
-        """One overhead capture (SensingJob.capture)."""
-        return await self.sensing.capture(day)
-
     async def capture_action(self, day: int) -> dict[str, Any]:
         """A capture as the action (SensingJob.capture_action)."""
         return await self.sensing.capture_action(day)
 
     async def estimate(self, day: int) -> GardenState | None:
         """The day's state (SensingJob.estimate)."""
-        return await self.sensing.estimate(day)
-
-    async def estimate_action(self, day: int) -> GardenState | None:
-        """The scheduled estimation as the action."""
         return await self.sensing.estimate(day)
 
     async def prune_session(self, day: int, *, plant: str | None = None,

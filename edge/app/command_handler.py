@@ -135,7 +135,7 @@ class CommandHandler:
             self.send(name, target.operator.correct(command))
             return
         refusal = target.machine.refusal(name)
-        if refusal is None and name in ("prune", "irrigate", "capture") and target.busy:
+        if refusal is None and name in ("prune", "irrigate", "capture", "tool") and target.busy:
             refusal = f"cannot trigger {name}: {target.action_name or 'an action'} is " \
                       "still running; wait until idle"
         if refusal is not None:

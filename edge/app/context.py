@@ -75,33 +75,22 @@ class Paused(Exception):
 WIRE_FAILURES = (LinkLost, ReplyLost, EchoMismatch, GaveUp)
 
 
-def link_failed(exc: BaseException) -> bool:
-    """Whether `exc` (or what caused it) is the FarmBot link failing (WIRE_FAILURES), not
-    the machine (a stall, an axis timeout, a refused mount): an action that met it may be
-    tried again once the link is ready."""
-    seen: BaseException | None = exc
-    while seen is not None:
-        if isinstance(seen, WIRE_FAILURES):
-            return True
-        seen = seen.__cause__ or seen.__context__
-    return False
-
-
 # a motion that did not complete: the firmware does not retry an axis timeout itself, and a
 # branch in the way or a cold motor is often gone on the next try
 MOTION_FAILURES = (FirmwareTimeout, AxisStalled)
 
 
 def worth_another_try(exc: BaseException) -> bool:
-    """Whether an action that failed with `exc` before its blade or water reached the plant
-    may be tried once more: the link failed (link_failed), or an axis timed out or stalled
-    on the way. A refused mount, a bad configuration or an e-stop is not tried again."""
+    """Whether an action that failed with `exc` (or with what caused it) before its blade or
+    water reached the plant may be tried once more, once the link is ready: the link failed
+    (WIRE_FAILURES), or an axis timed out or stalled on the way (MOTION_FAILURES). A refused
+    mount, a bad configuration or an e-stop is not tried again."""
     seen: BaseException | None = exc
     while seen is not None:
-        if isinstance(seen, MOTION_FAILURES):
+        if isinstance(seen, WIRE_FAILURES + MOTION_FAILURES):
             return True
         seen = seen.__cause__ or seen.__context__
-    return link_failed(exc)
+    return False
 
 
-__all__ = ["GardenContext", "Paused", "link_failed", "worth_another_try"]
+__all__ = ["GardenContext", "Paused", "worth_another_try"]

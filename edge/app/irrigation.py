@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import functools
-import json
 from typing import Any
 
 from drivers.farmbot.errors import FarmbotError
@@ -124,7 +123,7 @@ class IrrigationJob:
         """A step of the irrigation sequence as it starts and ends (its STEP_HOOK)."""
         journal = self.garden.journal_thread
         await journal.run(journal.journal.record_cut_step, key, self.garden.cycle, day,
-                          attempt, step, phase, ok, json.loads(json.dumps(detail, default=str)))
+                          attempt, step, phase, ok, detail)
 
     async def _after_failure(self, day: int, plant: str, key: str, exc: Exception) -> str:
         """A dose whose sequence failed, journaled as what happened: "given" (the dose step

@@ -217,7 +217,7 @@ class PruneSession:
         """A step of the tool sequence, as it starts and ends (the STEP_HOOK of a cut)."""
         journal = self.garden.journal_thread
         await journal.run(journal.journal.record_cut_step, key, self.garden.cycle, day,
-                          attempt, step, phase, ok, _plain(detail))
+                          attempt, step, phase, ok, detail)
 
     async def _journal_cut_point(self, day: int, key: str, attempt: int, tool: str,
                                  point_cm: tuple[float, float],
@@ -400,7 +400,3 @@ def _write_png(path: Path, image: np.ndarray) -> bool:
     path.parent.mkdir(parents=True, exist_ok=True)
     return bool(cv2.imwrite(str(path), image))
 
-
-def _plain(detail: dict[str, Any]) -> dict[str, Any]:
-    """A step's detail as JSON-ready data (numbers, strings, lists)."""
-    return json.loads(json.dumps(detail, default=str))

@@ -33,7 +33,7 @@ class Runs(GardenContext, Protocol):
 
     async def capture_action(self, day: int) -> dict[str, Any]: ...
 
-    async def estimate_action(self, day: int) -> GardenState | None: ...
+    async def estimate(self, day: int) -> GardenState | None: ...
 
     async def prune_session(self, day: int) -> dict[str, Any]: ...
 
@@ -117,7 +117,7 @@ class ScheduleRunner:
         await self._set(task, "running")
         actions: dict[str, Callable[[int], Awaitable[Any]]] = {
             "irrigate": garden.irrigate, "capture": garden.capture_action,
-            "estimate": garden.estimate_action, "prune": garden.prune_session}
+            "estimate": garden.estimate, "prune": garden.prune_session}
         try:
             result = await garden.run_action(actions[task.kind](task.day))
         except asyncio.CancelledError:

@@ -129,10 +129,6 @@ class SensingJob:
         report.event("state estimated", day=day, **metrics, normalised=normalised)
         return estimate.state
 
-    async def estimate_action(self, day: int) -> GardenState | None:
-        """The scheduled estimation as the action."""
-        return await self.estimate(day)
-
     async def state_of(self, day: int) -> GardenState | None:
         """The journaled state of `day`, None when the last one is of another day."""
         journal = self.garden.journal_thread

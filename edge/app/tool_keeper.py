@@ -9,10 +9,10 @@ import logging
 
 from drivers.farmbot.errors import FarmbotError
 from drivers.tools.errors import ToolError
+from drivers.tools.rack import UNKNOWN
 from edge.app.context import GardenContext, Paused
 
 log = logging.getLogger(__name__)
-UNKNOWN = "?"
 
 
 class ToolKeeper:

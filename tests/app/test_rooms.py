@@ -290,7 +290,7 @@ class Runs(Garden):
     async def capture_action(self, day: int) -> dict[str, Any]:
         return {"ok": True}
 
-    async def estimate_action(self, day: int) -> GardenState | None:
+    async def estimate(self, day: int) -> GardenState | None:
         return None
 
     async def prune_session(self, day: int) -> dict[str, Any]:
