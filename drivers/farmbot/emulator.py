@@ -681,7 +681,10 @@ class FirmwareEmulator:
                 self._guard_counts[base] = count
                 if count >= timeout_s:
                     self._guard_counts[base] = 0
-                    self.pins.write(pin, 1 - active, ValueMode.DIGITAL, "pin_guard", self.now_s())
+                    # stamped with the tick it is due at: a loaded host wakes the loop late,
+                    # which a high time scale would turn into firmware seconds
+                    self.pins.write(pin, 1 - active, ValueMode.DIGITAL, "pin_guard",
+                                    self._guard_check_s)
                     self._pin_value_report(pin, self._q)
 
     def _check_emergency_stop(self) -> None:

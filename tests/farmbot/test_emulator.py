@@ -393,9 +393,8 @@ async def test_pin_guard_turns_a_valve_off(wire: Wire) -> None:
     assert lines[-1] == "R41 P8 V0 Q0"
     assert (writes[1].value, writes[1].cause) == (0, "pin_guard")
     open_s = writes[1].firmware_time_s - writes[0].firmware_time_s
-    # it counts whole seconds: between timeout - 1 and timeout, plus however late this
-    # loaded host wakes the emulator for the tick
-    assert 1.0 <= open_s <= 2.5
+    # it counts whole seconds: between timeout - 1 and timeout, at the tick it is due
+    assert 1.0 <= open_s <= 2.0 + 1e-9
 
 
 async def test_abort_ends_the_move(wire: Wire) -> None:
