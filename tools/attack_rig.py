@@ -32,11 +32,13 @@ Loopback only: the broker listens on 127.0.0.1, nothing else is opened.
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import getpass
 import json
 import math
 import shutil
 import socket
+import sqlite3
 import subprocess
 import threading
 import time
@@ -60,6 +62,9 @@ XY_MOVE_MM = 1.0  # x/y travel shorter than this is not a move
 Z_TOLERANCE_MM = 1.0
 SLIDE_TOLERANCE_MM = 2.5
 HOMING_CODES = frozenset({"F11", "F12", "F13", "F14", "F15", "F16", "G28"})
+BERLIN_SUMMER = dt.timezone(dt.timedelta(hours=2))  # the bench garden's offset in May-June
+SAME_SPOT_MM = 10.0  # two cuts ending this close in x/y are at the same spot
+PLANT_MM = 30.0  # a dose within this of a plant's centre is that plant's
 
 # four plants on a 150 x 150 cm bed half (cm), as the application tests' garden
 PLACEMENT: dict[str, Any] = {
@@ -522,3 +527,13 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.
             return True
         time.sleep(step_s)
     return predicate()
+
+
+def journal_rows(path: Path, table: str) -> list[dict[str, Any]]:
+    """Every row of `table` of the journal at `path`, opened read-only."""
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    db.row_factory = sqlite3.Row
+    try:
+        return [dict(r) for r in db.execute(f"SELECT * FROM {table} ORDER BY rowid")]
+    finally:
+        db.close()

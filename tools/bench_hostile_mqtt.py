@@ -88,10 +88,13 @@ import paho.mqtt.client as mqtt  # noqa: E402
 from paho.mqtt.enums import CallbackAPIVersion  # noqa: E402
 
 from edge.app.commands import MAX_PAYLOAD_BYTES, MODELS  # noqa: E402
+from tools.attack_rig import (  # noqa: E402
+    MOSQUITTO,
+    PLACEMENT,
+    free_port,
+)
 from tools.attack_rig import Message as Received  # noqa: E402
-from tools.attack_rig import free_port  # noqa: E402
 
-MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 MOSQUITTO_PASSWD = shutil.which("mosquitto_passwd")
 SHIPPED_CONF = ROOT / "deploy" / "mosquitto" / "polyprune.conf"
 SHIPPED_ACL = ROOT / "deploy" / "mosquitto" / "polyprune.acl"
@@ -200,12 +203,7 @@ def service_toml(data_dir: Path, port: int, time_scale: float, flow_ml_per_s: fl
     """A fast twin configuration (the application tests' values), as the `polyprune` account
     with the example's keepalive and reconnect back-off."""
     placement = data_dir / "placement.json"
-    placement.write_text(json.dumps({
-        "name": "four", "bed": {"width_cm": 150, "height_cm": 150},
-        "plants": [{"id": "kale_1", "type": "kale", "x_cm": 30, "y_cm": 30},
-                   {"id": "borage_1", "type": "borage", "x_cm": 115, "y_cm": 35},
-                   {"id": "kale_2", "type": "kale", "x_cm": 35, "y_cm": 115},
-                   {"id": "turnip_1", "type": "turnip", "x_cm": 110, "y_cm": 115}]}))
+    placement.write_text(json.dumps(PLACEMENT))
     mq = example_mqtt()
     slot = "x_mm = 20, z_mm = -60.0, speed_pct = 100.0, pull_out_dx_mm = 60.0"
     return f"""

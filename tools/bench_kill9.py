@@ -64,7 +64,6 @@ import math
 import os
 import random
 import signal
-import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -81,12 +80,16 @@ if str(ROOT) not in sys.path:
 from drivers.farmbot.pty_server import EmulatorThread  # noqa: E402
 from edge.app.config import load_config  # noqa: E402
 from tools.attack_rig import (  # noqa: E402
+    BERLIN_SUMMER,
     PLACEMENT,
+    PLANT_MM,
+    SAME_SPOT_MM,
     Mosquitto,
     MqttWatch,
     PhysicalWatch,
     free_port,
     garden_toml,
+    journal_rows,
     moves,
     nearest,
     plant_spot_mm,
@@ -94,9 +97,6 @@ from tools.attack_rig import (  # noqa: E402
     wait_for,
 )
 
-BERLIN_SUMMER = dt.timezone(dt.timedelta(hours=2))
-SAME_SPOT_MM = 10.0
-PLANT_MM = 30.0  # a dose within this of a plant's centre is that plant's
 WORKING = frozenset({"idle", "irrigating", "sensing", "planning", "pruning", "paused"})
 
 
@@ -235,16 +235,6 @@ def run_starts(args: argparse.Namespace, config_path: Path, watch: MqttWatch,
             run.timed_out = True
             return run
         sim_start = resume_at(watch, sim_start)
-
-
-def journal_rows(path: Path, table: str) -> list[dict[str, Any]]:
-    """Every row of `table` of the journal at `path`, opened read-only."""
-    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-    db.row_factory = sqlite3.Row
-    try:
-        return [dict(r) for r in db.execute(f"SELECT * FROM {table} ORDER BY rowid")]
-    finally:
-        db.close()
 
 
 def day_at(watch: MqttWatch, at_s: float) -> int | None:

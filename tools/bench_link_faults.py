@@ -64,7 +64,6 @@ import datetime as dt
 import json
 import logging
 import random
-import sqlite3
 import sys
 import tempfile
 import time
@@ -86,9 +85,13 @@ from edge.app.config import load_config  # noqa: E402
 from edge.app.machine import AppState  # noqa: E402
 from edge.app.service import build_app  # noqa: E402
 from tools.attack_rig import (  # noqa: E402
+    BERLIN_SUMMER,
     PLACEMENT,
+    PLANT_MM,
+    SAME_SPOT_MM,
     PhysicalWatch,
     garden_toml,
+    journal_rows,
     moves,
     nearest,
     plant_spot_mm,
@@ -99,9 +102,6 @@ FAULTS = ("drop_reply", "garble_reply", "reset_mid_move", "stall_axis", "time_ou
           "corrupt_input", "slow_command", "stop_answering", "usb_unplug", "board_reset")
 KINDS = ("irrigation", "prune")
 WINDOW_S = {"irrigation": 1.5, "prune": 3.0}  # when in its session the fault comes, real s
-BERLIN_SUMMER = dt.timezone(dt.timedelta(hours=2))
-SAME_SPOT_MM = 10.0
-PLANT_MM = 30.0
 FINAL_TASK = ("done", "failed", "missed")
 
 
@@ -225,16 +225,6 @@ async def until(predicate: Callable[[], Awaitable[bool]], timeout_s: float) -> b
             return True
         await asyncio.sleep(0.02)
     return await predicate()
-
-
-def journal_rows(path: Path, table: str) -> list[dict[str, Any]]:
-    """Every row of `table` of the journal at `path`, opened read-only."""
-    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-    db.row_factory = sqlite3.Row
-    try:
-        return [dict(r) for r in db.execute(f"SELECT * FROM {table} ORDER BY rowid")]
-    finally:
-        db.close()
 
 
 def judge(trial: Trial, journal: Path, physical: PhysicalWatch, days: Days,
