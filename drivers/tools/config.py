@@ -61,7 +61,18 @@ class FirmwareOutput(_Model):
 
     kind: Literal["firmware"] = "firmware"
     pin: int = Field(ge=0, lt=FIRMWARE_PIN_COUNT, description="board pin number (0-69)")
-    active_high: bool = Field(True, description="False when the output switches on at 0")
+    active_high: bool = Field(True, description="must be true: see the validator")
+
+    @field_validator("active_high")
+    @classmethod
+    def _on_at_one(cls, active_high: bool) -> bool:
+        if not active_high:
+            raise ValueError(
+                "a firmware output must switch on at 1: the firmware writes 0 to every pin it "
+                "wrote at an e-stop and starts at 0 after a reset, which would switch an "
+                "active-low blade or valve on; wire the relay active-high, or drive it from "
+                "a Pi GPIO pin (kind = \"gpio\", active_high = false)")
+        return active_high
 
 
 OutputConfig = Annotated[GpioOutput | FirmwareOutput, Field(discriminator="kind")]

@@ -61,9 +61,9 @@ def test_pin_guards_for_the_valve_and_the_motor_on_firmware_pins() -> None:
                                                   205: 48, 206: 61, 207: 1}
     rounded = ToolsConfig.model_validate(
         {"nozzle": {"valve_max_open_s": 7.9, "pin_guard": 3,
-                    "valve": {"kind": "firmware", "pin": 9, "active_high": False}},
+                    "valve": {"kind": "firmware", "pin": 9}},
          "rotary": {"motor_max_on_s": 20.5, "motor_pin_guard": 5}})
-    assert firmware_parameters(rounded) == {211: 9, 212: 9, 213: 0,  # no dose cut short
+    assert firmware_parameters(rounded) == {211: 9, 212: 9, 213: 1,  # no dose cut short
                                             221: 48, 222: 22, 223: 1}
     gpio = ToolsConfig.model_validate({"nozzle": {"valve": {"kind": "gpio", "pin": 17}},
                                        "rotary": {"motor": {"kind": "gpio", "pin": 27}}})
@@ -79,11 +79,19 @@ def test_safe_outputs_are_every_firmware_output_in_its_safe_state() -> None:
     pins, servos = safe_outputs(ToolsConfig())
     assert pins == {48: 0, 8: 0}  # motor off, valve closed
     assert servos == {5: 90, 6: 0, 11: 90}  # closer stopped, shears stowed
-    low = ToolsConfig.model_validate(
-        {"rotary": {"motor": {"kind": "firmware", "pin": 48, "active_high": False}},
-         "shears": {"tilt": {"kind": "gpio", "pin": 12}}})
-    pins, servos = safe_outputs(low)
-    assert pins[48] == 1 and 6 not in servos  # an active-low relay is off at 1
+    gpio_tilt = ToolsConfig.model_validate({"shears": {"tilt": {"kind": "gpio", "pin": 12}}})
+    assert 6 not in safe_outputs(gpio_tilt)[1]  # only the firmware's servos
+
+
+def test_an_active_low_firmware_output_is_refused() -> None:
+    """The firmware writes 0 to its pins at an e-stop and after a reset: an active-low
+    motor or valve would switch on exactly when everything must stop."""
+    with pytest.raises(ValidationError, match="must switch on at 1"):
+        ToolsConfig.model_validate(
+            {"rotary": {"motor": {"kind": "firmware", "pin": 48, "active_high": False}}})
+    with pytest.raises(ValidationError, match="must switch on at 1"):
+        ToolsConfig.model_validate(
+            {"nozzle": {"valve": {"kind": "firmware", "pin": 8, "active_high": False}}})
 
 
 @pytest.mark.parametrize(
