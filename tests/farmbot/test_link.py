@@ -156,9 +156,12 @@ async def test_unlock_before_the_e_stop_is_confirmed_leaves_it_unlocked(bench: B
     sent to hold it lands after the F09."""
     link = await bench.link(home_at_start=())
     bench.emulator.faults.drop_reply(87, count=10_000)
+    mark = len(bench.emulator.received)
     link.emergency_stop()
     await wait_for(lambda: bench.emulator.estopped)
-    await asyncio.sleep(0.05)  # the holder of the e-stop probes, and hears nothing
+    # the holder of the e-stop probes, and hears nothing
+    await wait_for(lambda: any(line.startswith("F42")
+                               for line in bench.emulator.received[mark:]))
     assert not link.estop_confirmed
     await link.unlock()
     await link.read_version()  # anything written after the F09 has been read by now

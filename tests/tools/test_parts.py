@@ -220,8 +220,8 @@ async def test_firmware_motor_is_turned_off_by_the_pin_guard(rig: Rig) -> None:
     await tools.rotary.spin(True)  # and then this host dies
     await asyncio.wait_for(_until(lambda: rig.pin_values(48)[-1] == (0, "pin_guard")), 10)
     on = next(w for w in reversed(rig.writes) if w.pin == 48 and w.value == 1)
-    off = rig.writes[-1] if rig.writes[-1].pin == 48 else None
-    assert off is not None and off.firmware_time_s - on.firmware_time_s >= 2.0
+    off = next(w for w in reversed(rig.writes) if w.pin == 48 and w.cause == "pin_guard")
+    assert off.firmware_time_s - on.firmware_time_s >= 2.0
 
 
 async def _until(predicate: Callable[[], bool]) -> None:
