@@ -7,6 +7,10 @@ II's 1L column, averaged over several seeds and seed placements; then validates 
 seeds and placements with the analytic policy against the 1R column. Writes the result as
 the named parameter set `calibrated` with the fit's provenance.
 
+By default every final garden is measured as the paper measured Table II, from the overhead
+image: the twin's exact label map (`--measure image`); `--measure disks` scores the
+simulator's 1 cm disk canopy instead.
+
     python tools/calibrate_sim.py --generations 60 --workers 2
     python tools/calibrate_sim.py --validate-only           # the table for the shipped set
 """
@@ -20,12 +24,14 @@ import sys
 import time
 from pathlib import Path
 
+from drivers.sim.measure import label_map_metrics
 from edge.garden.calibration import (
     TABLE_II_1L,
     TABLE_II_1L_TOTALS,
     TABLE_II_1R_TOTALS,
     CycleSummary,
     LossWeights,
+    Measure,
     apply,
     comparison_table,
     evaluate,
@@ -34,18 +40,22 @@ from edge.garden.calibration import (
     protocol_scenarios,
 )
 from edge.garden.cuts import cut_effect
-from edge.garden.policy import AnalyticPolicy
+from edge.garden.policy import make_policy
 from edge.garden.types import DATA, ParameterSet, load_parameter_set, parameter_set_json
 
+MEASURES: dict[str, Measure | None] = {"image": label_map_metrics, "disks": None}
 
-def validate(params: ParameterSet, scenarios: int, seed: int
+
+def validate(params: ParameterSet, scenarios: int, seed: int, measure: Measure | None = None
              ) -> tuple[str, dict[str, CycleSummary]]:
-    """The side-by-side table on held-out cycles: no pruning, and the analytic policy with
+    """The side-by-side table on held-out cycles: no pruning, and the set's analytic policy with
     the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut; and the
-    summaries by name."""
+    summaries by name. Final gardens measured by `measure` (None: disks)."""
     held_out = protocol_scenarios(scenarios, seed=seed)
-    none = evaluate(params, held_out)
-    pruned = {f"analytic {c}": evaluate(params, held_out, AnalyticPolicy(), cut=cut_effect(c))
+    none = evaluate(params, held_out, measure=measure)
+    analytic = make_policy("analytic", params)
+    pruned = {f"analytic {c}": evaluate(params, held_out, analytic, cut=cut_effect(c),
+                                        measure=measure)
               for c in ("rotary", "ideal")}
     return comparison_table(none, pruned), {"none": none, **pruned}
 
@@ -57,7 +67,8 @@ def summary_doc(summary: CycleSummary) -> dict[str, object]:
             "normalised": {k: round(v, 4) for k, v in summary.normalised.items()}}
 
 
-def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[int]) -> str:
+def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[int],
+                   measure: Measure | None = None) -> str:
     """Day-60 diversity and coverage of the analytic policy on held-out cycles for rotary
     cuts (reach and neighbour damage as packaged) with each number of recovery days: how
     much the 1R comparison rests on that one value."""
@@ -67,7 +78,8 @@ def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[i
              f" / {TABLE_II_1R_TOTALS['coverage']:.3f}, {TABLE_II_1R_TOTALS['prunes']})"]
     for d in days:
         cut = dataclasses.replace(cut_effect("rotary"), recovery_days=d)
-        s = evaluate(params, held_out, AnalyticPolicy(), cut=cut)
+        s = evaluate(params, held_out, make_policy("analytic", params), cut=cut,
+                     measure=measure)
         lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}")
     return "\n".join(lines)
 
@@ -107,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="diversity and coverage error that costs nothing in the loss")
     ap.add_argument("--type-limit", type=float, default=None,
                     help="per-type error beyond which the loss rises 100 times as steeply")
+    ap.add_argument("--measure", choices=sorted(MEASURES), default="image",
+                    help="how final gardens are measured: the twin's label map (as the paper's"
+                         " images) or the simulator's disks")
     ap.add_argument("--out", type=Path, default=Path(str(DATA / "params_calibrated.json")))
     ap.add_argument("--validate-only", action="store_true")
     ap.add_argument("--record", action="store_true",
@@ -124,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--type-limit ({args.type_limit}) must exceed --type-margin"
                  f" ({args.type_margin})")
 
+    measure = MEASURES[args.measure]
     if not args.validate_only:
         base, start = load_parameter_set(args.base), load_parameter_set(args.start)
         scenarios = protocol_scenarios(args.scenarios, seed=args.seed)
@@ -138,27 +154,34 @@ def main(argv: list[str] | None = None) -> int:
                               args.type_limit)
         result = fit(base, start, scenarios, args.generations, seed=args.seed,
                      workers=args.workers, popsize=args.popsize, sigma0=args.sigma,
-                     progress=progress, weights=weights)
+                     progress=progress, weights=weights, measure=measure)
         space = free_parameters(base)
         fitted = apply(base, space, result.values)
-        achieved = evaluate(fitted, scenarios)
+        achieved = evaluate(fitted, scenarios, measure=measure)
         provenance = (
             "Fitted by tools/calibrate_sim.py to the seed paper's Table II, cycle 1L (no"
             " pruning, day 60): per-type normalised coverage, diversity 0.856 and coverage"
             f" 0.924, averaged over {len(scenarios)} cycles (the paper-20 placement and random"
             " placements of its protocol: two plants of each of ten types on 1.5 x 1.5 m,"
-            " 200 mL per plant each morning). Separable CMA-ES over per-type c1, max radius,"
+            " 200 mL per plant each morning), each final garden measured from"
+            + (" the twin's overhead label map, as the paper measured its images."
+               if measure is not None else " the simulator's disk canopy.")
+            + " Separable CMA-ES over per-type c1, max radius,"
             " germination and maturation means and the water model's soil depth, irrigation"
             f" radius and evaporation, starting from the {start.name!r} set; fixed values from"
             f" the {base.name!r} set."
         )
-        final = apply(base, space, result.values, name="calibrated", provenance=provenance)
+        # the fitted set keeps the base's mechanics but prunes on the paper's days, as the
+        # protocol it was fitted and validated on
+        final = apply(base, space, result.values, name="calibrated",
+                      provenance=provenance).model_copy(update={"prune_protocol": "paper"})
         fit_doc = {
             "method": "separable CMA-ES (numpy)",
             "generations": args.generations,
             "evaluations": result.evaluations,
             "scenarios": [{"placement": p.name, "seed": s} for p, s in scenarios],
             "seed": args.seed,
+            "measure": args.measure,
             "loss": round(result.loss, 6),
             "totals_weight": args.totals_weight,
             "type_margin": args.type_margin,
@@ -192,11 +215,12 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\nvalidation on held-out seeds and placements"
           f" ({args.validation_scenarios} cycles each):")
-    table, summaries = validate(params, args.validation_scenarios, args.validation_seed)
+    table, summaries = validate(params, args.validation_scenarios, args.validation_seed, measure)
     print(table)
     if not args.validate_only or args.record:
         # the held-out figures go into the fit's provenance
         record = {"cycles": args.validation_scenarios, "first_seed": args.validation_seed,
+                  "measure": args.measure,
                   **{k: summary_doc(v) for k, v in summaries.items()}}
         params = params.model_copy(
             update={"fit": {**(params.fit or {}), "validation_held_out": record}})
@@ -205,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.recovery_sweep:
         print("\nrotary protocol by recovery days (same held-out cycles):")
         print(recovery_sweep(params, args.validation_scenarios, args.validation_seed,
-                             args.recovery_sweep))
+                             args.recovery_sweep, measure))
     return 0
 
 

@@ -19,9 +19,10 @@ import numpy as np
 
 from edge.garden.cuts import CutEffect
 from edge.garden.cycle import CycleResult, run_cycle
+from edge.garden.metrics import GardenMetrics
 from edge.garden.placement import random_placement
 from edge.garden.policy import Policy, PruningSchedule
-from edge.garden.state import Placement, load_placement
+from edge.garden.state import GardenState, Placement, load_placement
 from edge.garden.types import ParameterSet, plant_catalog
 
 TABLE_II_1L = {"kale": 0.158, "turnip": 0.085, "borage": 0.122, "swiss_chard": 0.105,
@@ -32,6 +33,11 @@ TABLE_II_1R = {"kale": 0.102, "turnip": 0.043, "borage": 0.076, "swiss_chard": 0
                "arugula": 0.121, "radicchio": 0.059, "red_lettuce": 0.057, "cilantro": 0.078,
                "green_lettuce": 0.095, "sorrel": 0.031}
 TABLE_II_1R_TOTALS = {"diversity": 0.970, "coverage": 0.784, "prunes": 42, "sessions": 6}
+
+Measure = Callable[[GardenState, int], GardenMetrics]
+"""How a cycle's final garden is measured, from its state and the cycle's seed: by default
+the simulator's own 1 cm disk canopy; the paper measured overhead images (the twin's
+`drivers.sim.measure.label_map_metrics`). Module-level, so worker processes can run it."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +68,9 @@ class FreeParameter:
 
 
 def free_parameters(base: ParameterSet) -> list[FreeParameter]:
-    """Per type: c1, max radius, germination and maturation (means); the water constants."""
+    """Per type: c1, max radius, germination and maturation (means); the water constants
+    that the base's mechanics use (soil depth and irrigation radius not with AlphaGardenSim's
+    doses, which add a fixed gain in fixed rings)."""
     catalog = plant_catalog()
     out: list[FreeParameter] = []
     for t in catalog.types:
@@ -75,11 +83,10 @@ def free_parameters(base: ParameterSet) -> list[FreeParameter]:
             FreeParameter(("types", t.name, "maturation_days"),
                           g.maturation_days[0] - 10, g.maturation_days[0] + 10),
         ]
-    out += [
-        FreeParameter(("water", "soil_depth_cm"), 2.0, 30.0, log=True),
-        FreeParameter(("water", "irrigation_outer_radius_cm"), 8.0, 25.0),
-        FreeParameter(("water", "evaporation_watered_vwc"), 0.005, 0.05, log=True),
-    ]
+    if base.mechanics != "alphagarden":  # AlphaGardenSim's doses use neither
+        out += [FreeParameter(("water", "soil_depth_cm"), 2.0, 30.0, log=True),
+                FreeParameter(("water", "irrigation_outer_radius_cm"), 8.0, 25.0)]
+    out.append(FreeParameter(("water", "evaporation_watered_vwc"), 0.005, 0.05, log=True))
     return out
 
 
@@ -130,18 +137,24 @@ class CycleSummary:
     chosen_types: dict[str, float]
 
 
-def summarise(results: Sequence[CycleResult], placements: Sequence[Placement]) -> CycleSummary:
+def summarise(results: Sequence[CycleResult], placements: Sequence[Placement],
+              finals: Sequence[GardenMetrics] | None = None) -> CycleSummary:
+    """Day-final metrics averaged over the cycles: `finals` (one per cycle, as a `Measure`
+    saw them) or else each cycle's own last-day disk metrics."""
     names = plant_catalog().names
+    finals = list(finals) if finals is not None else [r.final for r in results]
+    if len(finals) != len(results):
+        raise ValueError(f"{len(finals)} final measurements for {len(results)} cycles")
     chosen: dict[str, float] = {}
     for r, pl in zip(results, placements, strict=True):
         for p in r.prunes:
             t = pl.plant(p.decision.plant_id).type
             chosen[t] = chosen.get(t, 0.0) + 1.0 / len(results)
     return CycleSummary(
-        normalised={n: float(np.mean([r.final.normalised.get(n, 0.0) for r in results]))
+        normalised={n: float(np.mean([m.normalised.get(n, 0.0) for m in finals]))
                     for n in names},
-        diversity=float(np.mean([r.final.diversity for r in results])),
-        coverage=float(np.mean([r.final.coverage for r in results])),
+        diversity=float(np.mean([m.diversity for m in finals])),
+        coverage=float(np.mean([m.coverage for m in finals])),
         prunes=float(np.mean([len(r.prunes) for r in results])),
         sessions=float(np.mean([r.prune_sessions for r in results])),
         chosen_types=chosen,
@@ -150,12 +163,17 @@ def summarise(results: Sequence[CycleResult], placements: Sequence[Placement]) -
 
 def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
              policy: Policy | None = None, days: int = 60,
-             cut: CutEffect | None = None) -> CycleSummary:
-    """Day-`days` metrics averaged over the scenarios, pruning from day 30 every 5 days."""
+             cut: CutEffect | None = None, measure: Measure | None = None) -> CycleSummary:
+    """Day-`days` metrics averaged over the scenarios, pruning from day 30 every 5 days;
+    the final gardens measured by `measure` (default: the simulator's disks)."""
     policy = policy or Policy()
     results = [run_cycle(pl, params, policy, seed=s, days=days,
                          schedule=PruningSchedule(30, 5, days), cut=cut) for pl, s in scenarios]
-    return summarise(results, [pl for pl, _ in scenarios])
+    finals = None
+    if measure is not None:
+        finals = [measure(r.final_state, s) for r, (_, s) in zip(results, scenarios, strict=True)
+                  if r.final_state is not None]
+    return summarise(results, [pl for pl, _ in scenarios], finals)
 
 
 @dataclass(frozen=True)
@@ -193,9 +211,9 @@ def loss_1l(summary: CycleSummary, weights: LossWeights | None = None) -> float:
 
 
 def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
-                           list[tuple[Placement, int]], LossWeights]) -> float:
-    base, space, values, scenarios, weights = args
-    return loss_1l(evaluate(apply(base, space, values), scenarios), weights)
+                           list[tuple[Placement, int]], LossWeights, Measure | None]) -> float:
+    base, space, values, scenarios, weights, measure = args
+    return loss_1l(evaluate(apply(base, space, values), scenarios, measure=measure), weights)
 
 
 @dataclass
@@ -277,8 +295,10 @@ def fit(
     sigma0: float = 0.15,
     progress: Callable[[int, float, float], None] | None = None,
     weights: LossWeights | None = None,
+    measure: Measure | None = None,
 ) -> FitResult:
-    """Minimise the 1L loss from `start`'s values; `base` supplies everything not fitted."""
+    """Minimise the 1L loss from `start`'s values, the final gardens measured by `measure`
+    (default: the simulator's disks); `base` supplies everything not fitted."""
     space = free_parameters(base)
     x0 = np.clip([p.to_unit(v) for p, v in zip(space, current_values(start, space),
                                                strict=True)], 0.0, 1.0)
@@ -289,7 +309,7 @@ def fit(
 
     def batch(xs: list[np.ndarray]) -> list[float]:
         jobs = [(base, space, [p.to_value(u) for p, u in zip(space, x, strict=True)], scen,
-                 weights or LossWeights()) for x in xs]
+                 weights or LossWeights(), measure) for x in xs]
         return list(pool.map(_objective, jobs)) if pool else [_objective(j) for j in jobs]
 
     try:

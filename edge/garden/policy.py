@@ -42,7 +42,7 @@ class PruningSchedule:
     def for_params(cls, params: ParameterSet, last_day: int) -> PruningSchedule:
         """The schedule a parameter set's protocol uses: the paper's (day 30, every 5 days),
         or AlphaGardenSim's analytic policy, which looks every day from day 21."""
-        if params.mechanics == "alphagarden":
+        if params.prune_protocol == "alphagarden":
             return cls(AG_PRUNE_FIRST_DAY, 1, max(last_day, AG_PRUNE_FIRST_DAY))
         return cls(last_day=max(last_day, 30))
 

@@ -114,6 +114,9 @@ class ParameterSet(BaseModel):
         "polyprune", description="alphagarden: AlphaGardenSim's own water uptake, irrigation, "
         "per-type radius draws, stage days and analytic policy (the AG_ constants and "
         "branches of edge.garden.sim, edge.garden.policy.AlphaGardenAnalyticPolicy)")
+    prune_protocol: Literal["paper", "alphagarden"] = Field(
+        "paper", description="the days the set's protocol prunes on by default: the seed "
+        "paper's (day 30, every 5 days) or AlphaGardenSim's (every day from day 21)")
 
     def growth(self, type_name: str) -> TypeGrowth:
         try:
