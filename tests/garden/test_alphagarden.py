@@ -24,7 +24,10 @@ def _garden(*plants: tuple[str, str, float, float]) -> Placement:
 
 def test_the_research_set_uses_alphagarden_mechanics(research) -> None:
     assert research.mechanics == "alphagarden"
-    assert load_parameter_set("calibrated").mechanics == "polyprune"
+    assert research.prune_protocol == "alphagarden"
+    # the product's set runs the same mechanisms, fitted to Table II, on the paper's days
+    calibrated = load_parameter_set("calibrated")
+    assert (calibrated.mechanics, calibrated.prune_protocol) == ("alphagarden", "paper")
     assert research.growth("turnip").c1[0] == pytest.approx(0.11)
     assert research.constants.h0_cm == 1.0  # start height N(1, 0.1): plant.py's default
 

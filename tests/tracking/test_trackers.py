@@ -37,7 +37,7 @@ def test_filled_disks_of_a_simulated_garden_are_recovered(name, paper20, params,
     # plants mostly in view (at least 70 % of their true disk shows their type) are found
     shown = [p for p in truth.plants
              if own_fill(frame, truth.disks[p.id], tracker.label_ids[p.id]) >= 0.7]
-    assert len(shown) >= 8
+    assert len(shown) >= 6  # by day 20 the calibrated garden's big plants cover some others
     ious = [circle_iou(final.garden.disks[p.id], truth.disks[p.id]) for p in shown]
     assert float(np.mean(ious)) > 0.8 and min(ious) > 0.6
     assert set(final.tracker.values()) <= {name, "bfs", "kmeans", PRIOR, WILTING}
