@@ -35,6 +35,7 @@ from edge.garden.state import Bed, GardenState, Placement, Plant, load_placement
 from edge.garden.types import load_parameter_set, plant_catalog
 from edge.tracking import BFSTracker, DiskTracker, KMeansTracker, LabelFrame, MixedTracker
 from edge.tracking.base import SearchBounds
+from edge.tracking.labels import ids_to_rgb, rgb_to_ids
 
 
 def full_bed_placement(name: str) -> Placement:
@@ -137,6 +138,10 @@ def main() -> None:
     for name, s in seconds.items():
         print(f"{name:<8} {s:8.3f} s per day")
     print(f"         (of which the simulator's one-day prediction: {predict_s:.3f} s)")
+    rgb = ids_to_rgb(frame.labels)
+    to_ids_s = timed(lambda: rgb_to_ids(rgb), max(3, args.repeats))
+    print(f"label colours to ids (rgb_to_ids, the full bed): {to_ids_s:.3f} s,"
+          f" {to_ids_s / seconds['bfs']:.0%} of a BFS day")
 
     ids = [p.id for p in placement.plants]
     subset = ids if args.baseline_plants is None else ids[: max(1, args.baseline_plants)]

@@ -22,6 +22,7 @@ from types import MappingProxyType
 import cv2
 import numpy as np
 
+import edge.tracking.labels as _labels
 from drivers.sim.appearance import DrawnLeaf, GardenAppearance
 from drivers.sim.styles import leaf_style
 from drivers.sim.textures import DayLighting, textures
@@ -112,39 +113,10 @@ class OverheadFrame:
 # ----- label colours -----
 
 
-def label_palette_rgb() -> np.ndarray:
-    """The paper's label colours, (n types + 1) x 3 uint8 RGB, row = label id (0 background)."""
-    cat = plant_catalog()
-    return np.array([cat.background_rgb, *(t.label_rgb for t in cat.types)], dtype=np.uint8)
-
-
-def labels_to_rgb(labels: np.ndarray) -> np.ndarray:
-    """Label ids (0 soil, catalog label id per type) to the paper's RGB colours."""
-    palette = label_palette_rgb()
-    if labels.size and int(labels.max()) >= len(palette):
-        raise ValueError(
-            f"label id {int(labels.max())} is not in the catalog (0..{len(palette) - 1})"
-        )
-    return palette[labels]
-
-
-def rgb_to_labels(rgb: np.ndarray) -> np.ndarray:
-    """The paper's RGB label colours back to label ids; ValueError for any other colour."""
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"an RGB label image must be rows x cols x 3, got shape {rgb.shape}")
-    palette = label_palette_rgb().astype(np.int32)
-    keys = (palette[:, 0] << 16) | (palette[:, 1] << 8) | palette[:, 2]
-    order = np.argsort(keys)
-    img = rgb.astype(np.int32)
-    k = (img[..., 0] << 16) | (img[..., 1] << 8) | img[..., 2]
-    pos = np.clip(np.searchsorted(keys[order], k), 0, len(keys) - 1)
-    found = keys[order][pos] == k
-    if not found.all():
-        n_bad = int((~found).sum())
-        r, c = np.argwhere(~found)[0]
-        raise ValueError(f"{n_bad} pixels have colours that are no label, e.g. {tuple(rgb[r, c])}"
-                         f" at row {r}, col {c}")
-    return order[pos].astype(np.uint8)
+# the tracker's conversions, under the twin's names
+label_palette_rgb = _labels.label_palette_rgb
+labels_to_rgb = _labels.ids_to_rgb
+rgb_to_labels = _labels.rgb_to_ids
 
 
 # ----- full bed -----

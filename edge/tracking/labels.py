@@ -9,6 +9,7 @@ background 0,0,0), one file per day named `day_NNN.png`.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -75,22 +76,48 @@ def ids_to_rgb(labels: np.ndarray) -> np.ndarray:
     return palette[labels]
 
 
+@functools.cache
+def _colour_tables() -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """Per channel, a 256-entry uint16 table giving each palette value of that channel a
+    code (0: no palette colour has it), shifted into its own bits; and the label id of each
+    combined code (255: no palette colour)."""
+    palette = label_palette_rgb()
+    tables, shift = [], 0
+    for ch in range(3):
+        values = sorted({int(v) for v in palette[:, ch]})
+        table = np.zeros(256, np.uint16)
+        table[values] = (np.arange(len(values), dtype=np.uint16) + 1) << shift
+        tables.append(table)
+        shift += max(1, len(values)).bit_length()
+    if shift > 16:
+        raise ValueError(f"the label palette needs {shift} code bits, more than 16")
+    ids = np.full(1 << shift, 255, np.uint8)
+    # the lowest id wins where two labels share a colour, as ids_to_rgb would write it
+    for label_id in range(len(palette) - 1, -1, -1):
+        r, g, b = (int(v) for v in palette[label_id])
+        ids[tables[0][r] | tables[1][g] | tables[2][b]] = label_id
+    return tuple(tables), ids
+
+
 def rgb_to_ids(rgb: np.ndarray) -> np.ndarray:
-    """RGB label colours (rows x cols x 3) to label ids; ValueError naming a foreign colour."""
+    """RGB label colours (rows x cols x 3 uint8) to label ids; ValueError naming a foreign
+    colour."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"an RGB label image must be rows x cols x 3, got shape {rgb.shape}")
-    palette = label_palette_rgb().astype(np.int32)
-    keys = (palette[:, 0] << 16) | (palette[:, 1] << 8) | palette[:, 2]
-    lut_keys, lut_ids = np.unique(keys, return_index=True)
-    img = rgb.astype(np.int32)
-    k = (img[..., 0] << 16) | (img[..., 1] << 8) | img[..., 2]
-    pos = np.clip(np.searchsorted(lut_keys, k), 0, len(lut_keys) - 1)
-    found = lut_keys[pos] == k
-    if not found.all():
-        r, c = np.argwhere(~found)[0]
-        raise ValueError(f"{int((~found).sum())} pixels have colours that are no label colour,"
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"label colours are uint8, got dtype {rgb.dtype}")
+    tables, code_ids = _colour_tables()
+    channels = cv2.split(np.ascontiguousarray(rgb))
+    code = cv2.LUT(channels[0], tables[0])
+    cv2.bitwise_or(code, cv2.LUT(channels[1], tables[1]), dst=code)
+    cv2.bitwise_or(code, cv2.LUT(channels[2], tables[2]), dst=code)
+    ids = np.take(code_ids, code)
+    if (ids == 255).any():
+        bad = np.argwhere(ids == 255)
+        r, c = bad[0]
+        raise ValueError(f"{len(bad)} pixels have colours that are no label colour,"
                          f" e.g. RGB {tuple(int(v) for v in rgb[r, c])} at row {r}, col {c}")
-    return lut_ids[pos].astype(np.uint8)
+    return ids
 
 
 def write_label_png(path: str | Path, labels: np.ndarray) -> None:

@@ -35,6 +35,21 @@ def test_unknown_colour_and_id_are_refused():
         rgb_to_ids(rgb)
     with pytest.raises(ValueError, match="not in the catalog"):
         ids_to_rgb(np.full((1, 1), 99, np.uint8))
+    # every channel a palette value, the triple none: kale's red with another type's green
+    palette = ids_to_rgb(np.arange(len(plant_catalog().types) + 1, dtype=np.uint8)[None])[0]
+    mixed = (palette[1][0], palette[2][1], palette[0][2])
+    assert not any(tuple(c) == mixed for c in palette)
+    rgb[1, 2] = mixed
+    with pytest.raises(ValueError, match="1 pixels have colours that are no label colour"):
+        rgb_to_ids(rgb)
+    with pytest.raises(ValueError, match="uint8"):
+        rgb_to_ids(rgb.astype(np.int32))
+
+
+def test_a_random_label_image_round_trips_exactly():
+    ids = np.random.default_rng(5).integers(0, len(plant_catalog().types) + 1, (64, 96))
+    ids = ids.astype(np.uint8)
+    assert np.array_equal(rgb_to_ids(ids_to_rgb(ids)), ids)
 
 
 def test_png_round_trip(tmp_path: Path):
