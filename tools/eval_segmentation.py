@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
 """Evaluate the segmentation model on held-out rendered days, with and without the prior.
 
-A cycle the model never saw (its own seed, a seed placement of the protocol not used in
-training) is grown on the calibrated simulator and rendered by the twin camera at 11.6
-px/cm on days 20, 30, 40, 50 and 60. Each image is segmented as on the Pi (reduced to the
+The held-out gardens (`tools/heldout.py`: ten placements and seeds that the training tools
+refuse) are grown on the calibrated simulator and rendered by the twin camera at 11.6
+px/cm on days 20, 30, 40, 50 and 60; every figure is printed as the mean and the worst
+garden. Each image is segmented as on the Pi (reduced to the
 model's scale); the ground truth is the renderer's exact label map at the same scale. The
 prior is built from the previous day's true disks. Mean IoU is over the labels present in
 the truth or the prediction (background included), as in the paper.
 
-    python tools/eval_segmentation.py [--model models/segmentation.onnx] [--update-card]
+    python tools/eval_segmentation.py [--model models/segmentation.onnx] [--gardens 10]
+                                      [--update-card]
 """
 
 from __future__ import annotations
@@ -22,11 +24,11 @@ import cv2
 import numpy as np
 
 from drivers.sim import GardenAppearance, render_overhead
-from edge.garden.placement import random_placement
 from edge.garden.sim import GardenSimulator
-from edge.garden.types import load_parameter_set, plant_catalog
+from edge.garden.types import load_parameter_set
 from edge.perception.prior import LocationPrior
 from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+from tools.heldout import HeldOutGarden, held_out_gardens
 
 CAMERA_PX_PER_CM = 11.6
 
@@ -40,12 +42,12 @@ def iou_per_class(pred: np.ndarray, truth: np.ndarray, n_classes: int) -> dict[i
     return {c: float(tp[c] / union[c]) for c in range(n_classes) if union[c] > 0}
 
 
-def evaluate(model: SegmentationModel, days: list[int], seed: int,
+def evaluate(model: SegmentationModel, days: list[int], garden: HeldOutGarden,
              params_name: str = "calibrated") -> dict[int, dict[str, object]]:
+    """Per day: mean IoU and per-class IoU without and with the prior, on one garden."""
     params = load_parameter_set(params_name)
-    placement = random_placement(plant_catalog().names, np.random.default_rng(seed),
-                                 name=f"held-out-{seed}")
-    sim = GardenSimulator(placement, params, seed)
+    seed = garden.seed
+    sim = GardenSimulator(garden.placement, params, seed)
     appearance = GardenAppearance(seed)
     n = model.n_classes
     out: dict[int, dict[str, object]] = {}
@@ -62,7 +64,12 @@ def evaluate(model: SegmentationModel, days: list[int], seed: int,
                 h, w = seg.labels.shape
                 truth = cv2.resize(frame.labels, (w, h), interpolation=cv2.INTER_NEAREST)
                 ious = iou_per_class(seg.labels, truth, n)
+                in_truth = set(np.unique(truth).tolist())
                 row[name] = {"mean_iou": float(np.mean(list(ious.values()))),
+                             # the other convention: a class absent from the truth is not
+                             # scored, even where the model predicted it
+                             "mean_iou_truth_classes": float(np.mean(
+                                 [v for c, v in ious.items() if c in in_truth])),
                              "per_class": {model.card.classes[c]: round(v, 4)
                                            for c, v in ious.items()}}
             out[sim.day] = row
@@ -74,41 +81,71 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     ap.add_argument("--days", default="20,30,40,50,60")
-    ap.add_argument("--seed", type=int, default=987654, help="held-out cycle and placement seed")
+    ap.add_argument("--gardens", type=int, default=10,
+                    help="how many of the held-out gardens (tools/heldout.py) to score")
     ap.add_argument("--update-card", action="store_true", help="write the figures to the card")
     ap.add_argument("--flip-tta", action="store_true",
                     help="average each tile with its mirror image (as perception.flip_tta)")
     args = ap.parse_args()
     days = [int(d) for d in args.days.split(",")]
     model = SegmentationModel.load(args.model, flip_tta=args.flip_tta)
-    res = evaluate(model, days, args.seed)
-    classes = model.card.classes
-    print(f"model {args.model.name}, held-out cycle seed {args.seed}, mean IoU over labels present")
-    print(f"{'day':>4}{'no prior':>10}{'prior':>8}   per-class IoU without / with prior")
-    for day, row in res.items():
-        a, b = row["no_prior"], row["prior"]
-        per = " ".join(f"{c[:6]} {a['per_class'].get(c, float('nan')):.2f}/"
-                       f"{b['per_class'].get(c, float('nan')):.2f}"
-                       for c in classes if c in a["per_class"] or c in b["per_class"])
-        print(f"{day:>4}{a['mean_iou']:>10.3f}{b['mean_iou']:>8.3f}   {per}")
+    gardens = held_out_gardens(args.gardens)
+    results = {g.name: evaluate(model, days, g) for g in gardens}
+    summary = summarise(results, days)
+    print(f"model {args.model.name}, {len(gardens)} held-out gardens"
+          f" ({gardens[0].seed}-{gardens[-1].seed}), mean IoU over labels present")
+    print(f"{'day':>4}{'no prior: mean':>16}{'worst':>7}{'prior: mean':>13}{'worst':>7}"
+          "   (prior, classes of the truth only: mean / worst)")
+    for day in days:
+        a, b = summary["days"][day]["no_prior"], summary["days"][day]["prior"]
+        print(f"{day:>4}{a['mean']:>16.3f}{a['worst']:>7.3f}{b['mean']:>13.3f}{b['worst']:>7.3f}"
+              f"   {b['mean_truth_classes']:.3f} / {b['worst_truth_classes']:.3f}")
+    for day in (d for d in (30,) if d in days):
+        print(f"day {day}, with the prior, per class over the gardens where it is present:"
+              " mean / worst")
+        for c, v in summary["per_class"][day].items():
+            print(f"  {c:<15}{v['mean']:.3f} / {v['worst']:.3f}  ({v['gardens']} gardens)")
     if args.update_card:
         card_path = args.model.with_suffix(".json")
         card = json.loads(card_path.read_text())
         key = "held_out_mean_iou_flip_tta" if args.flip_tta else "held_out_mean_iou"
         card.setdefault("metrics", {})[key] = {
-            "protocol": "tools/eval_segmentation.py: unseen cycle seed and placement"
-                        f" {args.seed}, calibrated simulator, twin camera at 11.6 px/cm,"
-                        " compared at model scale; mean over labels present"
-                        + (", each tile averaged with its mirror image" if args.flip_tta
-                           else ""),
-            "days": {str(d): {"no_prior": round(r["no_prior"]["mean_iou"], 4),
-                              "prior": round(r["prior"]["mean_iou"], 4)}
-                     for d, r in res.items()},
-            "per_class_day30": res.get(30, {}).get("prior", {}).get("per_class", {}),
+            "protocol": f"tools/eval_segmentation.py: the {len(gardens)} held-out gardens of"
+                        " tools/heldout.py, calibrated simulator, twin camera at 11.6 px/cm,"
+                        " compared at model scale; mean over labels present; mean and worst"
+                        " garden" + (", each tile averaged with its mirror image"
+                                     if args.flip_tta else ""),
+            "days": {str(d): summary["days"][d] for d in days},
+            "per_class_day30": summary["per_class"].get(30, {}),
         }
         card_path.write_text(json.dumps(card, indent=2) + "\n")
         print(f"updated {card_path}")
     return 0
+
+
+def summarise(results: dict[str, dict[int, dict[str, object]]],
+              days: list[int]) -> dict[str, dict[int, dict[str, object]]]:
+    """Mean and worst garden per day (both prior settings), and per class with the prior."""
+    out: dict[str, dict[int, dict[str, object]]] = {"days": {}, "per_class": {}}
+    for day in days:
+        row: dict[str, object] = {}
+        for key in ("no_prior", "prior"):
+            values = [float(r[day][key]["mean_iou"]) for r in results.values()]  # type: ignore[index]
+            truth_only = [float(r[day][key]["mean_iou_truth_classes"])  # type: ignore[index]
+                          for r in results.values()]
+            row[key] = {"mean": round(float(np.mean(values)), 4),
+                        "worst": round(float(np.min(values)), 4),
+                        "mean_truth_classes": round(float(np.mean(truth_only)), 4),
+                        "worst_truth_classes": round(float(np.min(truth_only)), 4)}
+        out["days"][day] = row
+        per: dict[str, list[float]] = {}
+        for r in results.values():
+            for c, v in r[day]["prior"]["per_class"].items():  # type: ignore[index]
+                per.setdefault(c, []).append(float(v))
+        out["per_class"][day] = {c: {"mean": round(float(np.mean(v)), 4),
+                                     "worst": round(float(np.min(v)), 4), "gardens": len(v)}
+                                 for c, v in per.items()}
+    return out
 
 
 if __name__ == "__main__":

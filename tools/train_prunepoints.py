@@ -26,7 +26,14 @@ from torch.nn import functional as F
 
 from edge.perception.prunepoints import CROP_RADII
 from tools.checkpoints import resume
-from tools.pp.data import SOURCE_TYPES, garden_samples, gaussian_heatmap, source_samples
+from tools.heldout import HeldOutSeedError, refuse_held_out
+from tools.pp.data import (
+    SOURCE_TYPES,
+    garden_samples,
+    garden_seeds,
+    gaussian_heatmap,
+    source_samples,
+)
 from tools.pp.net import HeatmapDANN, HeatmapExport
 from tools.seg.export import write_card
 
@@ -62,6 +69,11 @@ def main() -> int:
     ap.add_argument("--export-only", action="store_true",
                     help="export the run's last checkpoint without training further")
     args = ap.parse_args()
+    try:
+        training_seeds = refuse_held_out("train_prunepoints",
+                                         garden_seeds(args.cycles, args.seed + 1))
+    except HeldOutSeedError as e:
+        ap.error(str(e))
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
@@ -160,6 +172,7 @@ def main() -> int:
             "suppress_px": math.ceil(3 * args.sigma_px),
             "training": {
                 "tool": "tools/train_prunepoints.py", "seed": args.seed,
+                "garden_seeds": training_seeds,
                 "iterations": args.iterations, "batch": args.batch, "lr": args.lr,
                 "domain_weight": args.domain_weight,
                 "source": f"{len(source)} crops of lone rendered plants of"

@@ -24,7 +24,15 @@ from torch.nn import functional as F
 
 from edge.garden.types import plant_catalog
 from tools.checkpoints import resume
-from tools.seg.data import CAMERA_PX_PER_CM, PatchSampler, build_dataset, load_samples, save_samples
+from tools.heldout import HeldOutSeedError, refuse_held_out
+from tools.seg.data import (
+    CAMERA_PX_PER_CM,
+    PatchSampler,
+    build_dataset,
+    garden_seeds,
+    load_samples,
+    save_samples,
+)
 from tools.seg.export import export_onnx, quantize_int8, write_card
 from tools.seg.unet import ENCODERS, UNet
 
@@ -60,6 +68,11 @@ def main() -> int:
     ap.add_argument("--export-only", action="store_true",
                     help="export the --init-from checkpoint as it is, without training")
     args = ap.parse_args()
+    try:
+        training_seeds = refuse_held_out("train_segmentation",
+                                         garden_seeds(args.cycles, args.seed))
+    except HeldOutSeedError as e:
+        ap.error(str(e))
 
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
@@ -180,7 +193,8 @@ def main() -> int:
                         f" {len({smp.cycle for smp in samples})} random protocol"
                         f" gardens (two of each type, half of them pruned), days {args.days},"
                         " rendered at 11.6 px/cm by drivers/sim and reduced to model scale",
-                "seed": args.seed, "iterations": args.iterations, "batch": args.batch,
+                "seed": args.seed, "garden_seeds": training_seeds,
+                "iterations": args.iterations, "batch": args.batch,
                 "patch_px": args.patch, "lr": args.lr,
                 "augmentation": "shift, rotation, flip, colour jitter, noise, leaf overlays",
                 "loss": "class-weighted cross-entropy (frequency ** -"

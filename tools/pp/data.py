@@ -81,6 +81,11 @@ def source_samples(count: int, crop_px: int, rng: np.random.Generator) -> list[C
     return out
 
 
+def garden_seeds(cycles: int, seed: int) -> list[int]:
+    """The garden (simulator and appearance) seeds `garden_samples` renders."""
+    return [seed * 100 + c for c in range(cycles)]
+
+
 def garden_samples(cycles: int, days: Sequence[int], crop_px: int, seed: int,
                    min_radius_cm: float = 5.0) -> list[CropSample]:
     """Crops of every plant in rendered garden days (calibrated simulator, random layouts)."""
@@ -89,8 +94,8 @@ def garden_samples(cycles: int, days: Sequence[int], crop_px: int, seed: int,
     out = []
     for c in range(cycles):
         placement = random_placement(plant_catalog().names, rng, name=f"pp-{seed}-{c}")
-        sim = GardenSimulator(placement, params, seed * 100 + c)
-        appearance = GardenAppearance(seed * 100 + c)
+        sim = GardenSimulator(placement, params, garden_seeds(cycles, seed)[c])
+        appearance = GardenAppearance(garden_seeds(cycles, seed)[c])
         for _ in range(max(days)):
             sim.step()
             if sim.day in days:

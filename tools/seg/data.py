@@ -77,14 +77,19 @@ def render_cycle(
                          f"{placement.name}-s{seed}")
 
 
+def garden_seeds(cycles: int, seed: int) -> list[int]:
+    """The garden (simulator and appearance) seeds `build_dataset` renders."""
+    return [seed * 1000 + c for c in range(cycles)]
+
+
 def build_dataset(cycles: int, days: Sequence[int], model_px_per_cm: float, seed: int,
                   progress: bool = True) -> list[Sample]:
     """Random protocol placements (two of each type), every other one pruned."""
     rng = np.random.default_rng(seed)
     out: list[Sample] = []
-    for c in range(cycles):
+    for c, garden_seed in enumerate(garden_seeds(cycles, seed)):
         placement = random_placement(plant_catalog().names, rng, name=f"train-{seed}-{c}")
-        out.extend(render_cycle(placement, seed * 1000 + c, days, model_px_per_cm,
+        out.extend(render_cycle(placement, garden_seed, days, model_px_per_cm,
                                 pruned=c % 2 == 1))
         if progress:
             print(f"  rendered cycle {c + 1}/{cycles} ({len(out)} images)", flush=True)

@@ -1,0 +1,37 @@
+"""The held-out gardens of the perception figures, and the training tools' guard."""
+
+from __future__ import annotations
+
+import pytest
+
+from tools.heldout import HELD_OUT_SEEDS, HeldOutSeedError, held_out_gardens, refuse_held_out
+from tools.pp.data import garden_seeds as prunepoint_garden_seeds
+from tools.seg.data import garden_seeds as segmentation_garden_seeds
+
+
+def test_ten_fixed_gardens_of_the_protocol():
+    gardens = held_out_gardens()
+    assert len(gardens) >= 10 and [g.seed for g in gardens] == list(HELD_OUT_SEEDS)
+    again = held_out_gardens()
+    for g, h in zip(gardens, again, strict=True):
+        assert g.placement == h.placement  # the same gardens every time
+        assert len(g.placement.plants) == 20 and len(g.placement.type_names) == 10
+    layouts = {tuple(p.seed_cm for p in g.placement.plants) for g in gardens}
+    assert len(layouts) == len(gardens)
+    assert [g.seed for g in held_out_gardens(3)] == list(HELD_OUT_SEEDS[:3])
+    with pytest.raises(ValueError, match="there are 10 held-out gardens"):
+        held_out_gardens(11)
+
+
+def test_the_training_tools_default_gardens_are_not_held_out():
+    assert refuse_held_out("seg", segmentation_garden_seeds(10, 0)) == list(range(10))
+    assert refuse_held_out("pp", prunepoint_garden_seeds(4, 1)) == [100, 101, 102, 103]
+
+
+@pytest.mark.parametrize(("tool", "seeds"), [
+    ("train_segmentation", segmentation_garden_seeds(3, 7700)),     # 7_700_000 + c
+    ("train_prunepoints", prunepoint_garden_seeds(4, 77000)),      # 7_700_000 + c
+])
+def test_a_training_run_that_would_render_a_held_out_garden_is_refused(tool, seeds):
+    with pytest.raises(HeldOutSeedError, match=rf"{tool}: garden seeds \[7700001, 7700002"):
+        refuse_held_out(tool, seeds)
