@@ -1,15 +1,17 @@
 #!/usr/bin/env python3
 """Compare prune-point identification, baseline against the learned heatmap model.
 
-On rendered garden days with known leaf centres (a held-out seed and layout; calibrated
-simulator; twin camera at 11.6 px/cm), for every plant of at least 5 cm radius: the leaf
+On rendered days of the held-out gardens (`tools/heldout.py`, which no training run may
+render; calibrated simulator; twin camera at 11.6 px/cm), for every plant of at least 5 cm
+radius, with both methods' candidates kept only where they fall on the plant's mask (the
+learned model's extraction drops the others; the baseline's are filtered the same way): the leaf
 centres found (a true centre with a candidate within `--tolerance-cm`), candidates off the
 plant (on soil) or on a neighbour (by the renderer's instance map), and the distance of the
 candidates' centroid to the plant centre, as in the paper (32 % more leaf centres and a
 centroid 38 % closer to the centre than the baseline). Plant masks come from the true
 label map, so the figures measure the prune-point methods alone.
 
-    python tools/eval_prunepoints.py [--update-card]
+    python tools/eval_prunepoints.py [--gardens 10] [--update-card]
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ from edge.perception.prunepoints import (
     DEFAULT_PRUNEPOINT_MODEL,
     PrunePointModel,
     baseline_candidates,
+    on_mask,
 )
-from tools.pp.data import garden_samples
+from tools.heldout import held_out_gardens
+from tools.pp.data import samples_of_gardens
 
 
 def score(samples, method, tol_cm: float) -> dict[str, float]:
@@ -61,19 +65,38 @@ def score(samples, method, tol_cm: float) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--model", type=Path, default=DEFAULT_PRUNEPOINT_MODEL)
-    ap.add_argument("--cycles", type=int, default=2)
+    ap.add_argument("--gardens", type=int, default=10,
+                    help="how many of the held-out gardens (tools/heldout.py) to score")
     ap.add_argument("--days", default="30,40,50,60")
-    ap.add_argument("--seed", type=int, default=4242)
     ap.add_argument("--tolerance-cm", type=float, default=2.5)
     ap.add_argument("--update-card", action="store_true")
     args = ap.parse_args()
     model = PrunePointModel.load(args.model)
-    samples = garden_samples(args.cycles, [int(d) for d in args.days.split(",")],
-                             model.card.crop_px, args.seed)
-    base = score(samples, lambda s: baseline_candidates(s.crop, s.center_cm), args.tolerance_cm)
-    learned = score(samples, lambda s: model.candidates(s.crop), args.tolerance_cm)
-    print(f"{len(samples)} plant crops (held-out seed {args.seed}, days {args.days}),"
-          f" tolerance {args.tolerance_cm} cm")
+    gardens = held_out_gardens(args.gardens)
+    days = [int(d) for d in args.days.split(",")]
+
+    def baseline(s):
+        return on_mask(s.crop, baseline_candidates(s.crop, s.center_cm))
+
+    def learned_points(s):
+        return on_mask(s.crop, model.candidates(s.crop))
+
+    by_garden = {g.name: samples_of_gardens([(g.placement, g.seed)], days, model.card.crop_px)
+                 for g in gardens}
+    samples = [s for crops in by_garden.values() for s in crops]
+    base = score(samples, baseline, args.tolerance_cm)
+    learned = score(samples, learned_points, args.tolerance_cm)
+    per_garden = {}
+    for name, crops in by_garden.items():
+        b, m = score(crops, baseline, args.tolerance_cm), score(crops, learned_points,
+                                                                 args.tolerance_cm)
+        per_garden[name] = {
+            "more_leaf_centres": round(m["leaf_centres_found"]
+                                       / max(b["leaf_centres_found"], 1) - 1, 4),
+            "centroid_closer": round(1 - m["centroid_distance_r"]
+                                     / b["centroid_distance_r"], 4)}
+    print(f"{len(samples)} plant crops of {len(gardens)} held-out gardens (days {args.days}),"
+          f" tolerance {args.tolerance_cm} cm, both methods' points on the plant's mask only")
     print(f"{'':28}{'baseline':>10}{'learned':>10}")
     for key in base:
         b, l_ = base[key], learned[key]
@@ -83,14 +106,22 @@ def main() -> int:
     closer = 1 - learned["centroid_distance_r"] / base["centroid_distance_r"]
     print(f"learned finds {more:+.0%} leaf centres and its centroid is {closer:.0%} closer to"
           " the centre than the baseline's (paper: +32 %, 38 % closer)")
+    worst_more = min(per_garden.items(), key=lambda kv: kv[1]["more_leaf_centres"])
+    worst_closer = min(per_garden.items(), key=lambda kv: kv[1]["centroid_closer"])
+    print(f"worst garden: {worst_more[1]['more_leaf_centres']:+.0%} leaf centres"
+          f" ({worst_more[0]}), centroid {worst_closer[1]['centroid_closer']:.0%} closer"
+          f" ({worst_closer[0]})")
     if args.update_card:
         card_path = args.model.with_suffix(".json")
         card = json.loads(card_path.read_text())
-        card["metrics"] = {"protocol": f"tools/eval_prunepoints.py, seed {args.seed}, days"
+        card["metrics"] = {"protocol": f"tools/eval_prunepoints.py, the {len(gardens)}"
+                                       " held-out gardens of tools/heldout.py, days"
                                        f" {args.days}, {len(samples)} crops, tolerance"
-                                       f" {args.tolerance_cm} cm",
+                                       f" {args.tolerance_cm} cm, both methods' points"
+                                       " kept on the plant's mask only",
                            "baseline": base, "learned": learned,
-                           "more_leaf_centres": round(more, 4), "centroid_closer": round(closer, 4)}
+                           "more_leaf_centres": round(more, 4), "centroid_closer": round(closer, 4),
+                           "per_garden": per_garden}
         card_path.write_text(json.dumps(card, indent=2) + "\n")
         print(f"updated {card_path}")
     return 0

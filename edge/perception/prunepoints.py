@@ -103,6 +103,18 @@ def baseline_candidates(crop: PlantCrop, center_cm: tuple[float, float],
     return out
 
 
+def on_mask(crop: PlantCrop, points_cm: Sequence[tuple[float, float]]
+            ) -> list[tuple[float, float]]:
+    """The points (bed cm) that fall on the plant's mask in `crop`."""
+    out = []
+    for x, y in points_cm:
+        col, row = (round(v) for v in crop.cm_to_px(x, y))  # as extract_points rounds
+        if 0 <= row < crop.mask.shape[0] and 0 <= col < crop.mask.shape[1] \
+                and crop.mask[row, col]:
+            out.append((x, y))
+    return out
+
+
 def extract_points(heatmap: np.ndarray, mask: np.ndarray, *, threshold: float = 0.3,
                    suppress_px: int = 4, peak_mass: float | None = None,
                    min_peak: float = 0.1, max_rounds: int = 6) -> list[tuple[float, float]]:

@@ -90,12 +90,20 @@ def garden_samples(cycles: int, days: Sequence[int], crop_px: int, seed: int,
                    min_radius_cm: float = 5.0) -> list[CropSample]:
     """Crops of every plant in rendered garden days (calibrated simulator, random layouts)."""
     rng = np.random.default_rng(seed)
+    gardens = [(random_placement(plant_catalog().names, rng, name=f"pp-{seed}-{c}"), s)
+               for c, s in enumerate(garden_seeds(cycles, seed))]
+    return samples_of_gardens(gardens, days, crop_px, min_radius_cm)
+
+
+def samples_of_gardens(gardens: Sequence[tuple[Placement, int]], days: Sequence[int],
+                       crop_px: int, min_radius_cm: float = 5.0) -> list[CropSample]:
+    """Crops of every plant of at least `min_radius_cm` in each (placement, seed) garden
+    on `days`, grown by the calibrated simulator and rendered by the twin camera."""
     params = load_parameter_set("calibrated")
     out = []
-    for c in range(cycles):
-        placement = random_placement(plant_catalog().names, rng, name=f"pp-{seed}-{c}")
-        sim = GardenSimulator(placement, params, garden_seeds(cycles, seed)[c])
-        appearance = GardenAppearance(garden_seeds(cycles, seed)[c])
+    for placement, garden_seed in gardens:
+        sim = GardenSimulator(placement, params, garden_seed)
+        appearance = GardenAppearance(garden_seed)
         for _ in range(max(days)):
             sim.step()
             if sim.day in days:

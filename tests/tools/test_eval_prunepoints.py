@@ -1,0 +1,34 @@
+"""Prune points on a held-out garden: the baseline and the learned model scored alike."""
+
+from __future__ import annotations
+
+from edge.perception.prunepoints import (
+    DEFAULT_PRUNEPOINT_MODEL,
+    PrunePointModel,
+    baseline_candidates,
+    on_mask,
+)
+from tools.eval_prunepoints import score
+from tools.heldout import held_out_gardens
+from tools.pp.data import samples_of_gardens
+
+
+def test_both_methods_are_filtered_the_same_way_on_a_held_out_garden():
+    model = PrunePointModel.load(DEFAULT_PRUNEPOINT_MODEL)
+    garden = held_out_gardens(1)[0]
+    samples = samples_of_gardens([(garden.placement, garden.seed)], [40], model.card.crop_px)
+    assert len(samples) >= 5
+    for s in samples:
+        learned = model.candidates(s.crop)
+        assert on_mask(s.crop, learned) == learned  # its extraction already keeps these only
+        baseline = baseline_candidates(s.crop, s.center_cm)
+        kept = on_mask(s.crop, baseline)
+        assert set(kept) <= set(baseline)
+    base = score(samples, lambda s: on_mask(s.crop, baseline_candidates(s.crop, s.center_cm)),
+                 2.5)
+    ours = score(samples, lambda s: on_mask(s.crop, model.candidates(s.crop)), 2.5)
+    for figures in (base, ours):
+        # on the mask means on the plant's own pixels: nothing on soil
+        assert figures["off_plant_fraction"] == 0.0
+        assert figures["true_leaf_centres"] == base["true_leaf_centres"] > 0
+        assert 0 < figures["leaf_centres_found"] <= figures["true_leaf_centres"]
