@@ -17,7 +17,14 @@ iou), fig3.png (ACU and PPI of BFS vs K-Means vs mixed for kale and cilantro, li
 paper's Fig. 3) and iou.png (circle IoU for the same types). `--sweep` also scores variants
 of the mixed rule and of the limits, to justify the defaults.
 
+`--held-out N` scores the first N held-out gardens of `tools/heldout.py` instead (never
+rendered by a training run): per tracker the mean circle IoU over days 20-60 on each garden,
+the mean and the worst garden, and per type the mean and the worst; `--model-labels` tracks
+the segmentation model's labels (with the location prior from the previous day's true
+disks) rather than the true ones.
+
     python tools/eval_tracking.py --out out/tracking [--px-per-cm 3] [--days 60] [--sweep]
+    python tools/eval_tracking.py --held-out 10 [--model-labels]
 """
 
 from __future__ import annotations
@@ -53,6 +60,7 @@ from edge.tracking import (
 )
 
 LARGE, SMALL = "kale", "cilantro"
+MODEL_CAMERA_PX_PER_CM = 11.6  # the twin camera's scale for the segmentation model
 
 
 @dataclass
@@ -76,6 +84,62 @@ def render_cycle(placement: Placement, params: ParameterSet, days: int, px_per_c
         frames.append(LabelFrame(f.labels, f.px_per_cm_x, f.px_per_cm_y, state.day))
         truth.append(dict(state.disks))
     return Cycle(placement, frames, truth)
+
+
+def model_label_cycle(placement: Placement, params: ParameterSet, days: int, seed: int,
+                      model_path: Path) -> Cycle:
+    """A cycle whose label maps are the segmentation model's, as on the Pi: the twin camera's
+    image at 11.6 px/cm segmented with the location prior of the previous day's true disks."""
+    from edge.perception.prior import LocationPrior
+    from edge.perception.segmentation import SegmentationModel
+
+    model = SegmentationModel.load(model_path)
+    sim = GardenSimulator(placement, params, seed=seed)
+    appearance = GardenAppearance(seed)
+    frames, truth = [], []
+    for _ in range(days):
+        previous = sim.state()
+        sim.step()
+        state = sim.state()
+        f = render_overhead(state, appearance, px_per_cm=MODEL_CAMERA_PX_PER_CM)
+        seg = model.segment(f.image_bgr, MODEL_CAMERA_PX_PER_CM,
+                            LocationPrior.from_state(previous, params))
+        frames.append(LabelFrame.for_bed(seg.labels, placement.bed, state.day))
+        truth.append(dict(state.disks))
+    return Cycle(placement, frames, truth)
+
+
+def held_out_table(args: argparse.Namespace, params: ParameterSet) -> str:
+    """Mean circle IoU over days 20-60 per tracker on each held-out garden; mean and worst."""
+    from tools.heldout import held_out_gardens
+
+    per_garden: dict[str, dict[str, float]] = {}
+    per_type: dict[str, dict[str, list[float]]] = {}
+    for g in held_out_gardens(args.held_out):
+        t0 = time.perf_counter()
+        cycle = (model_label_cycle(g.placement, params, args.days, g.seed, args.model)
+                 if args.model_labels else
+                 render_cycle(g.placement, params, args.days, args.px_per_cm, g.seed))
+        for name, make in default_trackers(g.placement, params).items():
+            rows, _ = evaluate(cycle, make())
+            late = {t: r[19:] for t, r in rows.items()}  # days 20..
+            per_garden.setdefault(name, {})[g.name] = means(
+                [x for r in late.values() for x in r])[2]
+            for t, r in late.items():
+                per_type.setdefault(name, {}).setdefault(t, []).append(means(r)[2])
+        print(f"  {g.name}: " + ", ".join(f"{n} {v[g.name]:.3f}" for n, v in per_garden.items())
+              + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+    labels = "the segmentation model's labels" if args.model_labels else "true labels"
+    lines = [f"circle IoU, days 20-{args.days}, {len(next(iter(per_garden.values())))}"
+             f" held-out gardens, {labels}",
+             f"{'tracker':<8}{'mean':>7}{'worst garden':>14}   per type: mean / worst"]
+    for name, gardens in per_garden.items():
+        worst = min(gardens.items(), key=lambda kv: kv[1])
+        types = ", ".join(f"{t} {np.nanmean(v):.2f}/{np.nanmin(v):.2f}"
+                          for t, v in per_type[name].items())
+        lines.append(f"{name:<8}{np.nanmean(list(gardens.values())):>7.3f}"
+                     f"{worst[1]:>8.3f} ({worst[0]})   {types}")
+    return "\n".join(lines)
 
 
 def corrupt_labels(labels: np.ndarray, px_per_cm: float, rate: float, seed: int) -> np.ndarray:
@@ -240,9 +304,23 @@ def main() -> None:
                          " rate (0..1; e.g. 0.1), a stand-in for the segmentation model")
     ap.add_argument("--out", type=Path, default=None, help="folder for table, CSV and plots")
     ap.add_argument("--sweep", action="store_true", help="also score rule and limit variants")
+    ap.add_argument("--held-out", type=int, default=None, metavar="N",
+                    help="score the first N held-out gardens (tools/heldout.py) instead")
+    ap.add_argument("--model-labels", action="store_true",
+                    help="with --held-out: track the segmentation model's labels")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="segmentation model for --model-labels (default: the shipped one)")
     args = ap.parse_args()
-    placement = load_placement(args.placement)
     params = load_parameter_set(args.params)
+    if args.held_out is not None:
+        if args.model is None:
+            from edge.perception.segmentation import DEFAULT_MODEL
+            args.model = DEFAULT_MODEL
+        print(held_out_table(args, params))
+        return
+    if args.model_labels:
+        ap.error("--model-labels needs --held-out")
+    placement = load_placement(args.placement)
     t0 = time.perf_counter()
     cycle = render_cycle(placement, params, args.days, args.px_per_cm, args.seed)
     print(f"rendered {args.days} days at {args.px_per_cm:g} px/cm in"

@@ -1,0 +1,22 @@
+"""The tracking evaluation's held-out mode: every tracker scored on held-out gardens."""
+
+from __future__ import annotations
+
+import argparse
+
+from edge.garden.types import load_parameter_set
+from edge.perception.segmentation import DEFAULT_MODEL
+from tools.eval_tracking import held_out_table
+
+
+def test_the_held_out_table_has_every_tracker_with_its_worst_garden():
+    args = argparse.Namespace(held_out=1, days=22, px_per_cm=2.0, model_labels=False,
+                              model=DEFAULT_MODEL)
+    text = held_out_table(args, load_parameter_set("calibrated"))
+    lines = text.splitlines()
+    assert lines[0] == "circle IoU, days 20-22, 1 held-out gardens, true labels"
+    rows = {line.split()[0]: line.split() for line in lines[2:]}
+    assert set(rows) == {"bfs", "kmeans", "mixed"}
+    for row in rows.values():
+        mean, worst = float(row[1]), float(row[2])
+        assert 0.0 < worst <= mean <= 1.0 and row[3] == "(held-out-7700001)"
