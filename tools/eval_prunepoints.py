@@ -34,11 +34,12 @@ from tools.heldout import held_out_gardens
 from tools.pp.data import samples_of_gardens
 
 
-def score(samples, method, tol_cm: float) -> dict[str, float]:
+def score(samples, points, tol_cm: float) -> dict[str, float]:
+    """The figures of one method, whose candidates (bed cm) for `samples[i]` are
+    `points[i]`."""
     found = total_true = n_points = off = neighbour = 0
     centroid_d, point_d = [], []
-    for s in samples:
-        pts = method(s)
+    for s, pts in zip(samples, points, strict=True):
         truth_cm = [s.crop.px_to_cm(c, r) for c, r in s.leaf_px]
         total_true += len(truth_cm)
         found += sum(any(math.dist(t, p) <= tol_cm for p in pts) for t in truth_cm)
@@ -62,6 +63,13 @@ def score(samples, method, tol_cm: float) -> dict[str, float]:
             "centroid_distance_r": float(np.mean(centroid_d)) if centroid_d else float("nan")}
 
 
+def gain(base: dict[str, float], learned: dict[str, float]) -> tuple[float, float]:
+    """(how many more leaf centres the learned model finds, as a fraction of the baseline's;
+    how much closer its centroid lies to the plant centre, as a fraction)."""
+    more = learned["leaf_centres_found"] / max(base["leaf_centres_found"], 1) - 1
+    return more, 1 - learned["centroid_distance_r"] / base["centroid_distance_r"]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--model", type=Path, default=DEFAULT_PRUNEPOINT_MODEL)
@@ -75,26 +83,24 @@ def main() -> int:
     gardens = held_out_gardens(args.gardens)
     days = [int(d) for d in args.days.split(",")]
 
-    def baseline(s):
-        return on_mask(s.crop, baseline_candidates(s.crop, s.center_cm))
-
-    def learned_points(s):
-        return on_mask(s.crop, model.candidates(s.crop))
-
     by_garden = {g.name: samples_of_gardens([(g.placement, g.seed)], days, model.card.crop_px)
                  for g in gardens}
     samples = [s for crops in by_garden.values() for s in crops]
-    base = score(samples, baseline, args.tolerance_cm)
-    learned = score(samples, learned_points, args.tolerance_cm)
+    # each method's candidates once per crop, kept on the plant's mask alike
+    found = {"baseline": {id(s): on_mask(s.crop, baseline_candidates(s.crop, s.center_cm))
+                          for s in samples},
+             "learned": {id(s): on_mask(s.crop, model.candidates(s.crop)) for s in samples}}
+
+    def scored(crops):
+        return tuple(score(crops, [found[m][id(s)] for s in crops], args.tolerance_cm)
+                     for m in ("baseline", "learned"))
+
+    base, learned = scored(samples)
     per_garden = {}
     for name, crops in by_garden.items():
-        b, m = score(crops, baseline, args.tolerance_cm), score(crops, learned_points,
-                                                                 args.tolerance_cm)
-        per_garden[name] = {
-            "more_leaf_centres": round(m["leaf_centres_found"]
-                                       / max(b["leaf_centres_found"], 1) - 1, 4),
-            "centroid_closer": round(1 - m["centroid_distance_r"]
-                                     / b["centroid_distance_r"], 4)}
+        more_g, closer_g = gain(*scored(crops))
+        per_garden[name] = {"more_leaf_centres": round(more_g, 4),
+                            "centroid_closer": round(closer_g, 4)}
     print(f"{len(samples)} plant crops of {len(gardens)} held-out gardens (days {args.days}),"
           f" tolerance {args.tolerance_cm} cm, both methods' points on the plant's mask only")
     print(f"{'':28}{'baseline':>10}{'learned':>10}")
@@ -102,8 +108,7 @@ def main() -> int:
         b, l_ = base[key], learned[key]
         fmt = "{:>10d}" if isinstance(b, int) else "{:>10.3f}"
         print(f"{key:28}" + fmt.format(b) + fmt.format(l_))
-    more = learned["leaf_centres_found"] / max(base["leaf_centres_found"], 1) - 1
-    closer = 1 - learned["centroid_distance_r"] / base["centroid_distance_r"]
+    more, closer = gain(base, learned)
     print(f"learned finds {more:+.0%} leaf centres and its centroid is {closer:.0%} closer to"
           " the centre than the baseline's (paper: +32 %, 38 % closer)")
     worst_more = min(per_garden.items(), key=lambda kv: kv[1]["more_leaf_centres"])

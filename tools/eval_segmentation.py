@@ -23,14 +23,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.sim import GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
 from edge.garden.sim import GardenSimulator
 from edge.garden.types import load_parameter_set
 from edge.perception.prior import LocationPrior
 from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
 from tools.heldout import HeldOutGarden, held_out_gardens
 
-CAMERA_PX_PER_CM = 11.6
+CAMERA_PX_PER_CM = PX_PER_CM  # the twin camera's, the paper's scale
 
 
 def iou_per_class(pred: np.ndarray, truth: np.ndarray, n_classes: int) -> dict[int, float]:

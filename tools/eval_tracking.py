@@ -60,7 +60,6 @@ from edge.tracking import (
 )
 
 LARGE, SMALL = "kale", "cilantro"
-MODEL_CAMERA_PX_PER_CM = 11.6  # the twin camera's scale for the segmentation model
 
 
 @dataclass
@@ -88,23 +87,15 @@ def render_cycle(placement: Placement, params: ParameterSet, days: int, px_per_c
 
 def model_label_cycle(placement: Placement, params: ParameterSet, days: int, seed: int,
                       model_path: Path) -> Cycle:
-    """A cycle whose label maps are the segmentation model's, as on the Pi: the twin camera's
-    image at 11.6 px/cm segmented with the location prior of the previous day's true disks."""
-    from edge.perception.prior import LocationPrior
+    """A cycle whose label maps are the segmentation model's, as on the Pi (see
+    tools/segment_cycle.segmented_days), with the true disks beside them."""
     from edge.perception.segmentation import SegmentationModel
+    from tools.segment_cycle import segmented_days
 
-    model = SegmentationModel.load(model_path)
-    sim = GardenSimulator(placement, params, seed=seed)
-    appearance = GardenAppearance(seed)
     frames, truth = [], []
-    for _ in range(days):
-        previous = sim.state()
-        sim.step()
-        state = sim.state()
-        f = render_overhead(state, appearance, px_per_cm=MODEL_CAMERA_PX_PER_CM)
-        seg = model.segment(f.image_bgr, MODEL_CAMERA_PX_PER_CM,
-                            LocationPrior.from_state(previous, params))
-        frames.append(LabelFrame.for_bed(seg.labels, placement.bed, state.day))
+    for state, labels in segmented_days(placement, params, days, seed,
+                                        SegmentationModel.load(model_path)):
+        frames.append(LabelFrame.for_bed(labels, placement.bed, state.day))
         truth.append(dict(state.disks))
     return Cycle(placement, frames, truth)
 
@@ -115,7 +106,8 @@ def held_out_table(args: argparse.Namespace, params: ParameterSet) -> str:
 
     per_garden: dict[str, dict[str, float]] = {}
     per_type: dict[str, dict[str, list[float]]] = {}
-    for g in held_out_gardens(args.held_out):
+    gardens = held_out_gardens(args.held_out)
+    for g in gardens:
         t0 = time.perf_counter()
         cycle = (model_label_cycle(g.placement, params, args.days, g.seed, args.model)
                  if args.model_labels else
@@ -130,8 +122,7 @@ def held_out_table(args: argparse.Namespace, params: ParameterSet) -> str:
         print(f"  {g.name}: " + ", ".join(f"{n} {v[g.name]:.3f}" for n, v in per_garden.items())
               + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
     labels = "the segmentation model's labels" if args.model_labels else "true labels"
-    lines = [f"circle IoU, days 20-{args.days}, {len(next(iter(per_garden.values())))}"
-             f" held-out gardens, {labels}",
+    lines = [f"circle IoU, days 20-{args.days}, {len(gardens)} held-out gardens, {labels}",
              f"{'tracker':<8}{'mean':>7}{'worst garden':>14}   per type: mean / worst"]
     for name, gardens in per_garden.items():
         worst = min(gardens.items(), key=lambda kv: kv[1])

@@ -39,9 +39,9 @@ class HeldOutGarden:
 
 def held_out_gardens(count: int | None = None) -> list[HeldOutGarden]:
     """The first `count` held-out gardens (all ten by default), always the same."""
-    seeds = HELD_OUT_SEEDS if count is None else HELD_OUT_SEEDS[:count]
     if count is not None and not 1 <= count <= len(HELD_OUT_SEEDS):
         raise ValueError(f"there are {len(HELD_OUT_SEEDS)} held-out gardens, asked for {count}")
+    seeds = HELD_OUT_SEEDS[:count]
     names = plant_catalog().names
     return [HeldOutGarden(s, random_placement(names, np.random.default_rng([_PLACEMENT_STREAM, s]),
                                               name=f"held-out-{s}"))

@@ -14,17 +14,38 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
+import numpy as np
 
-from drivers.sim import GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
 from edge.garden.sim import GardenSimulator
-from edge.garden.state import load_placement
-from edge.garden.types import load_parameter_set
+from edge.garden.state import GardenState, Placement, load_placement
+from edge.garden.types import ParameterSet, load_parameter_set
 from edge.perception.cli import colour_mask
 from edge.perception.prior import LocationPrior
 from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+
+
+def segmented_days(placement: Placement, params: ParameterSet, days: int, seed: int,
+                   model: SegmentationModel, *, prior: bool = True
+                   ) -> Iterator[tuple[GardenState, np.ndarray]]:
+    """Each day 1..`days` of the garden (simulator and looks seeded by `seed`): its true
+    state and the model's label map (model scale) of the twin camera's image at PX_PER_CM,
+    segmented as on the Pi, with the location prior of the previous day's true disks when
+    `prior`."""
+    sim = GardenSimulator(placement, params, seed)
+    appearance = GardenAppearance(seed)
+    for _ in range(days):
+        previous = sim.state()
+        sim.step()
+        state = sim.state()
+        frame = render_overhead(state, appearance, px_per_cm=PX_PER_CM)
+        seg = model.segment(frame.image_bgr, PX_PER_CM,
+                            LocationPrior.from_state(previous, params) if prior else None)
+        yield state, seg.labels
 
 
 def main() -> int:
@@ -38,18 +59,12 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    params = load_parameter_set(args.params)
-    sim = GardenSimulator(load_placement(args.placement), params, args.seed)
-    appearance = GardenAppearance(args.seed)
     model = SegmentationModel.load(args.model)
-    for _ in range(args.days):
-        previous = sim.state()
-        sim.step()
-        frame = render_overhead(sim.state(), appearance, px_per_cm=11.6)
-        prior = LocationPrior.from_state(previous, params) if args.prior else None
-        seg = model.segment(frame.image_bgr, 11.6, prior)
-        cv2.imwrite(str(args.out / f"day_{sim.day:03d}.png"), colour_mask(seg.labels))
-        print(f"\rday {sim.day}/{args.days}", end="", flush=True)
+    for state, labels in segmented_days(load_placement(args.placement),
+                                        load_parameter_set(args.params), args.days, args.seed,
+                                        model, prior=args.prior):
+        cv2.imwrite(str(args.out / f"day_{state.day:03d}.png"), colour_mask(labels))
+        print(f"\rday {state.day}/{args.days}", end="", flush=True)
     print(f"\nwrote {args.days} label maps to {args.out}")
     return 0
 

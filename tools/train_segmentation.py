@@ -31,6 +31,7 @@ from tools.seg.data import (
     build_dataset,
     garden_seeds,
     load_samples,
+    sample_garden_seeds,
     save_samples,
 )
 from tools.seg.export import export_onnx, quantize_int8, write_card
@@ -68,9 +69,8 @@ def main() -> int:
     ap.add_argument("--export-only", action="store_true",
                     help="export the --init-from checkpoint as it is, without training")
     args = ap.parse_args()
-    try:
-        training_seeds = refuse_held_out("train_segmentation",
-                                         garden_seeds(args.cycles, args.seed))
+    try:  # before any rendering: the gardens this run would render
+        refuse_held_out("train_segmentation", garden_seeds(args.cycles, args.seed))
     except HeldOutSeedError as e:
         ap.error(str(e))
 
@@ -90,6 +90,10 @@ def main() -> int:
         more = load_samples(extra)
         samples = [*samples, *more]
         print(f"added {len(more)} training images from {extra}")
+    try:  # what is trained on: a cached or extra data file may hold other gardens
+        training_seeds = refuse_held_out("train_segmentation", sample_garden_seeds(samples))
+    except HeldOutSeedError as e:
+        ap.error(str(e))
     names = plant_catalog().names
     n_classes = len(names) + 1
     images = np.stack([s.image_rgb for s in samples]).astype(np.float32) / 255

@@ -8,7 +8,7 @@ from edge.perception.prunepoints import (
     baseline_candidates,
     on_mask,
 )
-from tools.eval_prunepoints import score
+from tools.eval_prunepoints import gain, score
 from tools.heldout import held_out_gardens
 from tools.pp.data import samples_of_gardens
 
@@ -18,17 +18,22 @@ def test_both_methods_are_filtered_the_same_way_on_a_held_out_garden():
     garden = held_out_gardens(1)[0]
     samples = samples_of_gardens([(garden.placement, garden.seed)], [40], model.card.crop_px)
     assert len(samples) >= 5
+    base_points, learned_points = [], []
     for s in samples:
         learned = model.candidates(s.crop)
         assert on_mask(s.crop, learned) == learned  # its extraction already keeps these only
         baseline = baseline_candidates(s.crop, s.center_cm)
         kept = on_mask(s.crop, baseline)
         assert set(kept) <= set(baseline)
-    base = score(samples, lambda s: on_mask(s.crop, baseline_candidates(s.crop, s.center_cm)),
-                 2.5)
-    ours = score(samples, lambda s: on_mask(s.crop, model.candidates(s.crop)), 2.5)
+        base_points.append(kept)
+        learned_points.append(learned)
+    base = score(samples, base_points, 2.5)
+    ours = score(samples, learned_points, 2.5)
     for figures in (base, ours):
         # on the mask means on the plant's own pixels: nothing on soil
         assert figures["off_plant_fraction"] == 0.0
         assert figures["true_leaf_centres"] == base["true_leaf_centres"] > 0
         assert 0 < figures["leaf_centres_found"] <= figures["true_leaf_centres"]
+    more, closer = gain(base, ours)
+    assert more == ours["leaf_centres_found"] / base["leaf_centres_found"] - 1
+    assert closer == 1 - ours["centroid_distance_r"] / base["centroid_distance_r"]

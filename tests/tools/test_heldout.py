@@ -35,3 +35,19 @@ def test_the_training_tools_default_gardens_are_not_held_out():
 def test_a_training_run_that_would_render_a_held_out_garden_is_refused(tool, seeds):
     with pytest.raises(HeldOutSeedError, match=rf"{tool}: garden seeds \[7700001, 7700002"):
         refuse_held_out(tool, seeds)
+
+
+def test_the_seeds_trained_on_come_from_the_samples_themselves():
+    import numpy as np
+
+    from tools.heldout import held_out_gardens
+    from tools.seg.data import Sample, render_cycle, sample_garden_seeds
+
+    g = held_out_gardens(1)[0]
+    rendered = list(render_cycle(g.placement, g.seed, [3], 1.0))
+    assert sample_garden_seeds(rendered) == [g.seed]
+    with pytest.raises(HeldOutSeedError, match="7700001"):  # e.g. from a cached data file
+        refuse_held_out("train_segmentation", sample_garden_seeds(rendered))
+    blank = np.zeros((2, 2, 3), np.uint8)
+    with pytest.raises(ValueError, match="does not name its seed"):
+        sample_garden_seeds([Sample(blank, blank[..., 0], 1, "somewhere")])

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sim import GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
 from edge.garden.placement import random_placement
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import Bed, Disk, GardenState, Placement, Plant, Stage
@@ -17,7 +17,7 @@ from edge.garden.types import load_parameter_set, plant_catalog
 from edge.perception.prunepoints import CROP_RADII, PlantCrop, plant_crop
 
 SOURCE_TYPES = ("borage", "kale", "swiss_chard", "green_lettuce", "red_lettuce", "radicchio")
-CAMERA_PX_PER_CM = 11.6
+CAMERA_PX_PER_CM = PX_PER_CM  # the twin camera's, the paper's scale
 
 
 @dataclass(frozen=True)

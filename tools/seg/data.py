@@ -7,6 +7,7 @@ px/cm), then reduced to the model's scale exactly as inference reduces a camera 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,14 +15,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.sim import GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
 from edge.garden.placement import random_placement
 from edge.garden.policy import AnalyticPolicy, PruningSchedule
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import Placement
 from edge.garden.types import load_parameter_set, plant_catalog
 
-CAMERA_PX_PER_CM = 11.6
+CAMERA_PX_PER_CM = PX_PER_CM  # the twin camera's, the paper's scale
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,18 @@ def render_cycle(
 def garden_seeds(cycles: int, seed: int) -> list[int]:
     """The garden (simulator and appearance) seeds `build_dataset` renders."""
     return [seed * 1000 + c for c in range(cycles)]
+
+
+def sample_garden_seeds(samples: Sequence[Sample]) -> list[int]:
+    """The garden seeds the samples were rendered from (their cycle names end "-s<seed>"),
+    sorted; ValueError for a sample whose name does not say."""
+    seeds = set()
+    for smp in samples:
+        m = re.search(r"-s(\d+)$", smp.cycle)
+        if m is None:
+            raise ValueError(f"training sample of cycle {smp.cycle!r} does not name its seed")
+        seeds.add(int(m.group(1)))
+    return sorted(seeds)
 
 
 def build_dataset(cycles: int, days: Sequence[int], model_px_per_cm: float, seed: int,
