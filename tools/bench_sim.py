@@ -7,7 +7,9 @@ policies given and prints the median seconds per simulated day over the repeats,
 Python heap during one cycle (tracemalloc) and the process's peak resident set size. Then
 it runs the whole command `polyprune sim --days 60 --policy none --json` (start-up, the
 cycle, the JSON) `--processes` times in fresh interpreters and prints the median and the
-worst wall time, seconds.
+worst wall time, seconds: with the bytecode cached, as an installed package runs, and
+without (PYTHONDONTWRITEBYTECODE=1 in a source checkout: every start compiles
+polyprune's own modules).
 
     python tools/bench_sim.py [--params calibrated|research] [--repeats 3] [--processes 9]
 """
@@ -15,10 +17,12 @@ worst wall time, seconds.
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -64,19 +68,29 @@ def main() -> None:
 
 
 def whole_process(args: argparse.Namespace) -> None:
-    """Wall time of the whole `polyprune sim ... --json` command in fresh interpreters."""
+    """Wall time of the whole `polyprune sim ... --json` command in fresh interpreters, with
+    the bytecode cached as an installed package has it (pip compiles it at install), and
+    without polyprune's (each start compiles its modules; PYTHONDONTWRITEBYTECODE=1)."""
     command = [sys.executable, "-m", "edge.cli", "sim", "--days", str(args.days), "--policy",
                "none", "--params", args.params, "--placement", args.placement, "--json"]
     root = Path(__file__).resolve().parents[1]
-    walls = []
-    for _ in range(args.processes):
-        t0 = time.perf_counter()
-        subprocess.run(command, cwd=root, check=True, stdout=subprocess.DEVNULL)
-        walls.append(time.perf_counter() - t0)
-    print(f"whole process `polyprune sim --days {args.days} --policy none --json`: median "
-          f"{statistics.median(walls):.3f} s, worst {max(walls):.3f} s, best {min(walls):.3f} s"
-          f" over {len(walls)} runs")
-
+    with tempfile.TemporaryDirectory() as cached:
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        runs = {"bytecode cached": {**env, "PYTHONPYCACHEPREFIX": cached},
+                "polyprune's bytecode not cached": {**env, "PYTHONDONTWRITEBYTECODE": "1"}}
+        subprocess.run(command, cwd=root, check=True, stdout=subprocess.DEVNULL,
+                       env=runs["bytecode cached"])  # writes the cache
+        walls: dict[str, list[float]] = {name: [] for name in runs}
+        for _ in range(args.processes):  # interleaved: the machine's load hits both alike
+            for name, run_env in runs.items():
+                t0 = time.perf_counter()
+                subprocess.run(command, cwd=root, check=True, stdout=subprocess.DEVNULL,
+                               env=run_env)
+                walls[name].append(time.perf_counter() - t0)
+    for name, times in walls.items():
+        print(f"whole process `polyprune sim --days {args.days} --policy none --json`, {name}:"
+              f" median {statistics.median(times):.3f} s, worst {max(times):.3f} s,"
+              f" best {min(times):.3f} s over {len(times)} runs")
 
 if __name__ == "__main__":
     main()

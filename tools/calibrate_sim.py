@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         # the fitted set keeps the base's mechanics but prunes on the paper's days, as the
         # protocol it was fitted and validated on
         final = apply(base, space, result.values, name="calibrated",
-                      provenance=provenance).model_copy(update={"prune_protocol": "paper"})
+                      provenance=provenance).replace(prune_protocol="paper")
         fit_doc = {
             "method": "separable CMA-ES (numpy)",
             "generations": args.generations,
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             "runs": [*(start.fit or {}).get("runs", []),
                      " ".join(["calibrate_sim.py", *map(portable, argv or sys.argv[1:])])],
         }
-        params = final.model_copy(update={"fit": fit_doc})
+        params = final.replace(fit=fit_doc)
         args.out.write_text(parameter_set_json(params))  # kept even if the validation fails
         print(f"wrote {args.out} (loss {result.loss:.5f} after {result.evaluations} evaluations)")
         print(f"{'type':<15}{'target v_i':>11}{'fit v_i':>9}{'error':>8}")
@@ -222,8 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         record = {"cycles": args.validation_scenarios, "first_seed": args.validation_seed,
                   "measure": args.measure,
                   **{k: summary_doc(v) for k, v in summaries.items()}}
-        params = params.model_copy(
-            update={"fit": {**(params.fit or {}), "validation_held_out": record}})
+        params = params.replace(fit={**(params.fit or {}), "validation_held_out": record})
         args.out.write_text(parameter_set_json(params))
         print(f"recorded the validation in {args.out}")
     if args.recovery_sweep:

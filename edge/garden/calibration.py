@@ -23,7 +23,12 @@ from edge.garden.metrics import GardenMetrics
 from edge.garden.placement import random_placement
 from edge.garden.policy import Policy, PruningSchedule
 from edge.garden.state import GardenState, Placement, load_placement
-from edge.garden.types import ParameterSet, plant_catalog
+from edge.garden.types import (
+    ParameterSet,
+    parameter_set_doc,
+    parameter_set_from_doc,
+    plant_catalog,
+)
 
 TABLE_II_1L = {"kale": 0.158, "turnip": 0.085, "borage": 0.122, "swiss_chard": 0.105,
                "arugula": 0.098, "radicchio": 0.034, "red_lettuce": 0.000, "cilantro": 0.062,
@@ -93,7 +98,7 @@ def free_parameters(base: ParameterSet) -> list[FreeParameter]:
 def apply(base: ParameterSet, space: Sequence[FreeParameter], values: Sequence[float],
           name: str = "calibrated", provenance: str = "") -> ParameterSet:
     """A copy of `base` with the free parameters set (means; spreads kept)."""
-    doc = base.model_dump(mode="python")
+    doc = parameter_set_doc(base)
     for p, v in zip(space, values, strict=True):
         node = doc
         for key in p.path[:-1]:
@@ -101,11 +106,11 @@ def apply(base: ParameterSet, space: Sequence[FreeParameter], values: Sequence[f
         leaf = p.path[-1]
         node[leaf] = (v, node[leaf][1]) if isinstance(node[leaf], (tuple, list)) else v
     doc["name"], doc["provenance"] = name, provenance or base.provenance
-    return ParameterSet.model_validate(doc)
+    return parameter_set_from_doc(doc, f"parameter set {name!r}")
 
 
 def current_values(params: ParameterSet, space: Sequence[FreeParameter]) -> list[float]:
-    doc = params.model_dump(mode="python")
+    doc = parameter_set_doc(params)
     values = []
     for p in space:
         node = doc

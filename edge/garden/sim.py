@@ -34,6 +34,7 @@ AG_DOSE_GAIN_VWC = (0.0462, 0.0054)
 AG_RINGS = ((4.0, 31 / 32), (5.0, 15 / 32), (6.0, 7 / 32), (7.0, 3 / 32), (8.0, 1 / 32))
 AG_RANDOM_POINTS = 2
 AG_RANDOM_POINT_BOUNDS_CM = ((7.0, 143.0), (15.0, 135.0))
+_RING_CACHE_SIZE = 256
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,8 @@ class GardenSimulator:
         self.last_water_vwc_cells = np.zeros(n)
         self.total_water_ml = 0.0
         self._irrigation_cache: dict[tuple[Irrigation, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._ring_cache: dict[tuple[float, float],
+                               tuple[slice, slice, np.ndarray, np.ndarray]] = {}
 
     # ----- construction from an observation -----
 
@@ -244,25 +247,37 @@ class GardenSimulator:
         given (its mL only count in total_water_ml); the cells it wet."""
         w = self.params.water
         watered = np.zeros((self.rows, self.cols), dtype=bool)
-        reach = AG_RINGS[-1][0]
         for dose in irrigation:
             if dose.dose_ml <= 0:
                 continue
-            # the rings' box: outside it a dose adds nothing
-            rows = slice(max(0, math.floor(dose.y_cm - reach)),
-                         min(self.rows, math.ceil(dose.y_cm + reach) + 1))
-            cols = slice(max(0, math.floor(dose.x_cm - reach)),
-                         min(self.cols, math.ceil(dose.x_cm + reach) + 1))
-            d = np.hypot(self._xx[rows, cols] - dose.x_cm, self._yy[rows, cols] - dose.y_cm)
-            weights = np.zeros(d.shape)
-            for radius, weight in reversed(AG_RINGS):
-                weights[d <= radius] = weight
+            rows, cols, weights, wet = self._rings(dose.x_cm, dose.y_cm)
             gain = max(0.0, float(self.rng.normal(*AG_DOSE_GAIN_VWC)))
             box = self.vwc[rows, cols]
             np.minimum(box + gain * weights, w.max_vwc, out=box)
-            watered[rows, cols] |= weights > 0
+            watered[rows, cols] |= wet
             self.total_water_ml += dose.dose_ml
         return watered
+
+    def _rings(self, x_cm: float, y_cm: float) -> tuple[slice, slice, np.ndarray, np.ndarray]:
+        """The ring weights of a dose at (x, y) cm over their box [rows, cols] of the grid
+        (outside it a dose adds nothing), and the cells they wet."""
+        key = (x_cm, y_cm)
+        cached = self._ring_cache.get(key)
+        if cached is not None:
+            return cached
+        reach = AG_RINGS[-1][0]
+        rows = slice(max(0, math.floor(y_cm - reach)),
+                     min(self.rows, math.ceil(y_cm + reach) + 1))
+        cols = slice(max(0, math.floor(x_cm - reach)),
+                     min(self.cols, math.ceil(x_cm + reach) + 1))
+        d = np.hypot(self._xx[rows, cols] - x_cm, self._yy[rows, cols] - y_cm)
+        weights = np.zeros(d.shape)
+        for radius, weight in reversed(AG_RINGS):
+            weights[d <= radius] = weight
+        if len(self._ring_cache) >= _RING_CACHE_SIZE:  # the random points rarely repeat
+            self._ring_cache.clear()
+        self._ring_cache[key] = cached = (rows, cols, weights, weights > 0)
+        return cached
 
     def _irrigation_pattern(
         self, irrigation: Sequence[Irrigation]

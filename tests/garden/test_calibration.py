@@ -24,7 +24,7 @@ def test_free_parameters_round_trip_through_a_parameter_set():
     space = free_parameters(base)
     # AlphaGardenSim's doses use neither the soil depth nor the irrigation radius
     assert len(space) == 41 and "water.soil_depth_cm" not in {p.name for p in space}
-    own = base.model_copy(update={"mechanics": "polyprune"})
+    own = base.replace(mechanics="polyprune")
     assert len(free_parameters(own)) == 43
     values = [p.to_value(0.3) for p in space]
     fitted = apply(base, space, values, name="x")
