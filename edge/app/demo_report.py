@@ -83,7 +83,9 @@ def collect(run: HalfRun, journal_path: Path) -> HalfReport:
                           "normalised": {k: float(v) for k, v in metrics.normalised.items()}}
     for day, (_, metrics) in world.history.items():
         out.disks_truth[day] = {"coverage": float(metrics.coverage),
-                                "diversity": float(metrics.diversity)}
+                                "diversity": float(metrics.diversity),
+                                "normalised": {k: float(v)
+                                               for k, v in metrics.normalised.items()}}
     with Journal(journal_path) as journal:
         for row in journal.rows("states"):
             state = GardenState.from_dict(json.loads(row["state"]))
@@ -149,10 +151,12 @@ def table_ii(unpruned: HalfReport, pruned: HalfReport
     for name in plant_catalog().names:
         rows.append([name, TABLE_II_1L[name],
                      unpruned.pipeline.get(ud, {}).get("normalised", {}).get(name),
-                     u_truth.get("normalised", {}).get(name), None,
+                     u_truth.get("normalised", {}).get(name),
+                     u_disks.get("normalised", {}).get(name),
                      TABLE_II_1R[name],
                      pruned.pipeline.get(pd, {}).get("normalised", {}).get(name),
-                     p_truth.get("normalised", {}).get(name), None])
+                     p_truth.get("normalised", {}).get(name),
+                     p_disks.get("normalised", {}).get(name)])
     for key in ("diversity", "coverage"):
         rows.append([key, TABLE_II_1L_TOTALS[key], unpruned.pipeline.get(ud, {}).get(key),
                      u_truth.get(key), u_disks.get(key), TABLE_II_1R_TOTALS[key],

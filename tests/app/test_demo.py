@@ -123,3 +123,5 @@ def test_the_report(short_cycle: DemoRun) -> None:
                                                                           "coverage"]
     for row in table[1:]:
         assert all(v == "" or 0 <= float(v) <= 1 for v in row[1:]), row  # numbers only
+    disks = [table[0].index("unpruned disks"), table[0].index("pruned disks")]
+    assert all(row[i] != "" for row in table[1:] for i in disks)  # the simulator's view too
