@@ -2,7 +2,10 @@
 
     appearance = GardenAppearance(seed=0)
     frame = render_overhead(state, appearance)           # image + labels, instances, disks, leaves
-    view = render_onboard(frame, OnboardCamera(height_cm=70), x_cm=40, y_cm=60)
+    view = render_onboard_view(state, appearance, OnboardCamera(height_cm=70), 40, 60,
+                               conditions=CaptureConditions.draw(0, state.day),
+                               soil_px_per_cm=PX_PER_CM)   # from its own pose and light
+    warp = render_onboard(frame, OnboardCamera(height_cm=70), x_cm=40, y_cm=60)  # geometry
     appearance.cut(state, "kale_1", point_cm=(20, 15), radius_cm=2)   # later renders omit it
 """
 
@@ -15,6 +18,7 @@ from drivers.sim.appearance import (
     PlantAppearance,
 )
 from drivers.sim.camera import OnboardCamera, OnboardFrame, render_onboard
+from drivers.sim.onboard import CaptureConditions, render_onboard_view
 from drivers.sim.render import (
     PAPER_FULL_BED_PX,
     PX_PER_CM,
@@ -33,6 +37,7 @@ __all__ = [
     "PAPER_FULL_BED_PX",
     "PX_PER_CM",
     "YOUNG_RADIUS_CM",
+    "CaptureConditions",
     "CutRecord",
     "DayLighting",
     "DrawnLeaf",
@@ -49,6 +54,7 @@ __all__ = [
     "labels_to_rgb",
     "leaf_style",
     "render_onboard",
+    "render_onboard_view",
     "render_overhead",
     "rgb_to_labels",
 ]

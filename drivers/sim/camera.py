@@ -126,11 +126,18 @@ def _view_matrix(
     frame: OverheadFrame, camera: OnboardCamera, x_cm: float, y_cm: float, z_cm: float
 ) -> np.ndarray:
     """2 x 3 affine from on-board pixel (u, v) to overhead pixel (col, row) for plane z_cm."""
+    return view_matrix(frame.px_per_cm_x, frame.px_per_cm_y, camera, x_cm, y_cm, z_cm)
+
+
+def view_matrix(px_per_cm_x: float, px_per_cm_y: float, camera: OnboardCamera, x_cm: float,
+                y_cm: float, z_cm: float) -> np.ndarray:
+    """2 x 3 affine from on-board pixel (u, v) of the camera over (x_cm, y_cm) to the pixel
+    (col, row) of a bed image of that scale (px/cm), for the plane z_cm."""
     w, h = camera.resolution
     k = camera.cm_per_px_at(z_cm)
     th = math.radians(camera.rotation_deg)
     c, s = math.cos(th), math.sin(th)
-    sx, sy = frame.px_per_cm_x, frame.px_per_cm_y
+    sx, sy = px_per_cm_x, px_per_cm_y
     u0, v0 = 0.5 - w / 2, 0.5 - h / 2
     return np.array([
         [sx * k * c, -sx * k * s, sx * (x_cm + k * (c * u0 - s * v0)) - 0.5],

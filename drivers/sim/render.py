@@ -15,7 +15,7 @@ all vectorised.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -157,75 +157,89 @@ def _fixed(pts_cm: np.ndarray, sx: float, sy: float) -> np.ndarray:
 
 
 def _draw_leaf(
-    leaf: DrawnLeaf, label: int, instance: int, sx: float, sy: float,
-    canvas: np.ndarray, alpha: np.ndarray, labels: np.ndarray, instances: np.ndarray,
+    leaf: DrawnLeaf, label: int, instance: int, project: Callable[[np.ndarray], np.ndarray],
+    px_per_cm: float, canvas: np.ndarray, alpha: np.ndarray, labels: np.ndarray,
+    instances: np.ndarray,
 ) -> None:
     """Draw one leaf: anti-aliased into canvas and alpha, the same outlines without
-    anti-aliasing into labels and instances."""
-    s = 0.5 * (sx + sy)
+    anti-aliasing into labels and instances. `project` maps cm points (n x 2) to OpenCV
+    fixed-point pixels; `px_per_cm` sets the line widths."""
+    s = px_per_cm
     aa, hard = cv2.LINE_AA, cv2.LINE_8
     pet_px = max(1, round(leaf.petiole_width_cm * s))
     for line in leaf.petioles:
-        pts = [_fixed(line, sx, sy)]
+        pts = [project(line)]
         cv2.polylines(labels, pts, False, label, pet_px, hard, _SHIFT)
         cv2.polylines(instances, pts, False, instance, pet_px, hard, _SHIFT)
         cv2.polylines(alpha, pts, False, 255, pet_px, aa, _SHIFT)
         cv2.polylines(canvas, pts, False, leaf.petiole_bgr, pet_px, aa, _SHIFT)
     for blade in leaf.blades:
-        pts = [_fixed(blade, sx, sy)]
+        pts = [project(blade)]
         cv2.fillPoly(labels, pts, label, hard, _SHIFT)
         cv2.fillPoly(instances, pts, instance, hard, _SHIFT)
         cv2.fillPoly(alpha, pts, 255, aa, _SHIFT)
         cv2.fillPoly(canvas, pts, leaf.edge_bgr, aa, _SHIFT)
     for poly in leaf.mains:
-        cv2.fillPoly(canvas, [_fixed(poly, sx, sy)], leaf.main_bgr, aa, _SHIFT)
+        cv2.fillPoly(canvas, [project(poly)], leaf.main_bgr, aa, _SHIFT)
     for poly in leaf.highlights:
-        cv2.fillPoly(canvas, [_fixed(poly, sx, sy)], leaf.highlight_bgr, aa, _SHIFT)
+        cv2.fillPoly(canvas, [project(poly)], leaf.highlight_bgr, aa, _SHIFT)
     vein_px = leaf.vein_width_cm * s
     if vein_px >= 0.6:
         for i, line in enumerate(leaf.veins):
             thick = max(1, round(vein_px if i == 0 else 0.5 * vein_px))
-            cv2.polylines(canvas, [_fixed(line, sx, sy)], False, leaf.vein_bgr, thick, aa,
-                          _SHIFT)
+            cv2.polylines(canvas, [project(line)], False, leaf.vein_bgr, thick, aa, _SHIFT)
 
 
 def _light_and_shadow(
     instance_heights: np.ndarray, instances: np.ndarray, light: DayLighting,
     sx: float, sy: float,
 ) -> np.ndarray:
-    """Illumination times shadow (float32 rows x cols): computed on a ~2 px/cm grid, resized.
-
-    Shadows: for a few canopy heights h (quantiles of the plants'), everything at least h tall
-    is shifted away from the sun by h / tan(elevation) and darkens what lies below it.
-    """
+    """Illumination times shadow (float32 rows x cols): computed on a ~2 px/cm grid, resized."""
     rows, cols = instances.shape
     k = max(1, int(min(sx, sy) / 2.0))
-    small = instances[k // 2 :: k, k // 2 :: k]
-    hmap = instance_heights[small]
-    srows, scols = hmap.shape
+    hmap = instance_heights[instances[k // 2 :: k, k // 2 :: k]]
+    mult = shade_field(hmap, light, sx, sy, subsample=k,
+                       canopy_heights_cm=instance_heights[1:])
+    if mult.shape == (rows, cols):
+        return mult
+    return cv2.resize(mult, (cols, rows), interpolation=cv2.INTER_LINEAR)
+
+
+def shade_field(hmap_cm: np.ndarray, light: DayLighting, px_per_cm_x: float,
+                px_per_cm_y: float, rotation_deg: float = 0.0, subsample: int = 1,
+                canopy_heights_cm: np.ndarray | None = None) -> np.ndarray:
+    """Illumination times shadow (float32, the shape of `hmap_cm`: the height in cm of what
+    each pixel shows, every `subsample`-th pixel of an image of px_per_cm) for an image
+    whose +x axis is turned `rotation_deg` from the bed's.
+
+    Shadows: for a few canopy heights h (quantiles of `canopy_heights_cm`, default: of the
+    heights shown), everything at least h
+    tall is shifted away from the sun by h / tan(elevation) and darkens what lies below it.
+    """
+    srows, scols = hmap_cm.shape
     mult = light.field(srows, scols)
-    visible_h = np.unique(instance_heights[1:][instance_heights[1:] > 0])
+    heights = hmap_cm if canopy_heights_cm is None else canopy_heights_cm
+    visible_h = np.unique(heights[heights > 0])
     if light.shadow_strength > 0 and visible_h.size:
         levels = np.unique(np.quantile(visible_h, [0.25, 0.5, 0.75, 1.0]))
-        shade = np.zeros_like(hmap)
-        az = math.radians(light.sun_azimuth_deg)
+        shade = np.zeros_like(hmap_cm)
+        az = math.radians(light.sun_azimuth_deg - rotation_deg)
         away = (-math.cos(az), -math.sin(az))
         cot = 1.0 / math.tan(math.radians(max(5.0, light.sun_elevation_deg)))
         for h in levels:
-            caster = (hmap >= h * 0.999).astype(np.float32)
+            caster = (hmap_cm >= h * 0.999).astype(np.float32)
             shift_cm = h * cot
-            m = np.float32([[1, 0, away[0] * shift_cm * sx / k],
-                            [0, 1, away[1] * shift_cm * sy / k]])
+            m = np.float32([[1, 0, away[0] * shift_cm * px_per_cm_x / subsample],
+                            [0, 1, away[1] * shift_cm * px_per_cm_y / subsample]])
             cast = cv2.warpAffine(caster, m, (scols, srows), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            below = hmap + 0.25 * h + 0.05 < h
+            below = hmap_cm + 0.25 * h + 0.05 < h
             np.maximum(shade, cast * below, out=shade)
         soft_cm = 0.3 + 0.1 * float(levels.max())
-        shade = cv2.GaussianBlur(shade, (0, 0), max(0.5, soft_cm * 0.5 * (sx + sy) / k))
+        shade = cv2.GaussianBlur(
+            shade, (0, 0), max(0.5, soft_cm * 0.5 * (px_per_cm_x + px_per_cm_y) / subsample))
         mult *= 1.0 - light.shadow_strength * shade
-    if (srows, scols) == (rows, cols):
-        return mult
-    return cv2.resize(mult, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    return mult
 
 
 def render_overhead(
@@ -267,6 +281,9 @@ def render_overhead(
     alpha = np.zeros((rows, cols), np.uint8)
     canvas = np.zeros((rows, cols, 3), np.uint8)
 
+    def project(pts_cm: np.ndarray) -> np.ndarray:
+        return _fixed(pts_cm, sx, sy)
+
     plants = state.plants
     ids = tuple(p.id for p in plants)
     heights = {p.id: state.height_cm(p.id) for p in plants}
@@ -282,7 +299,8 @@ def render_overhead(
         drawn_radius[p.id] = max((lf.max_distance_cm(centre) for lf in leaves), default=0.0)
         label = catalog.label_id(p.type)
         for leaf in leaves:
-            _draw_leaf(leaf, label, i + 1, sx, sy, canvas, alpha, labels, instances)
+            _draw_leaf(leaf, label, i + 1, project, 0.5 * (sx + sy), canvas, alpha, labels,
+                       instances)
 
     # leaf shading noise, per type amplitude
     tex = textures(seed, rows, cols, sx, sy)

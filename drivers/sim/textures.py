@@ -122,9 +122,11 @@ class DayLighting:
     field_seed: int
 
     @classmethod
-    def for_day(cls, seed: int, day: int) -> DayLighting:
-        """The lighting of a day, drawn from (seed, day): the same inputs give the same light."""
-        rng = np.random.default_rng([seed, max(0, day), 0x11_6E7])
+    def for_day(cls, seed: int, day: int, stream: int = 0) -> DayLighting:
+        """The lighting of a day, drawn from (seed, day): the same inputs give the same light.
+        Another `stream` gives another time of the same day (0: the overhead image's)."""
+        key = [seed, max(0, day), 0x11_6E7] + ([stream] if stream else [])
+        rng = np.random.default_rng(key)
         overcast = float(rng.uniform(0, 1))
         return cls(
             day=day,

@@ -8,6 +8,8 @@ water the nozzle gives them, and lose the leaves a tool reaches.
   the water the nozzle delivered since the previous step (`water(point, mL)`, spread
   around where the nozzle was), or the protocol's dose at every seed when the world is
   watered by `"protocol"` (no tools behind it, or growing a garden up to a start day).
+- Views: the overhead frame (`frame()`, rendered once per change) and the on-board
+  camera (`onboard()`), drawn from its own pose and light, not from the overhead frame.
 - Cuts: `cut(tool, point_cm, tip_height_cm)` removes, from every visible plant taller than
   the tool's tip there, the leaves whose blade passes within the tool's reach of the point
   (a severed leaf is lost whole), each with the tool's probability (a miss: the leaf is
@@ -40,7 +42,8 @@ import cv2
 import numpy as np
 
 from drivers.sim.appearance import GardenAppearance
-from drivers.sim.camera import OnboardCamera, render_onboard
+from drivers.sim.camera import OnboardCamera
+from drivers.sim.onboard import CaptureConditions, render_onboard_view
 from drivers.sim.render import OverheadFrame, render_overhead
 from edge.garden.cuts import (
     DEFAULT_CUT_MODELS,
@@ -150,6 +153,7 @@ class GardenWorld:
         self._pending: list[Irrigation] = []
         self._rng = np.random.default_rng([seed, 7919])
         self._version = 0
+        self._captures = 0  # on-board captures so far: each draws its own conditions
         self._frame: tuple[tuple[int, int], OverheadFrame] | None = None
         self._lock = threading.RLock()
 
@@ -272,8 +276,16 @@ class GardenWorld:
         return frame.image_bgr, frame.labels
 
     def onboard(self, camera: OnboardCamera, x_cm: float, y_cm: float) -> np.ndarray:
-        """What the on-board camera over (x_cm, y_cm) sees now (BGR)."""
-        return render_onboard(self.frame(), camera, x_cm, y_cm).image_bgr
+        """What the on-board camera believed to be over (x_cm, y_cm) sees now (BGR): drawn
+        from its own pose under the capture's own conditions (drivers.sim.onboard), each
+        capture of a day its own exposure, noise and pose error."""
+        with self._lock:
+            self._captures += 1
+            day = self.sim.day
+            conditions = CaptureConditions.draw(self.appearance.seed, day, self._captures)
+            return render_onboard_view(self.sim.state(), self.appearance, camera, x_cm, y_cm,
+                                       conditions=conditions,
+                                       soil_px_per_cm=self.px_per_cm).image_bgr
 
     def truth(self) -> GardenState:
         """The simulator's state now."""

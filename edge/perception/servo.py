@@ -117,12 +117,21 @@ class LocaliserConfig:
 
     window_cm: tuple[float, float] = (22.0, 10.0)
     heights_cm: tuple[float, ...] = tuple(float(h) for h in np.linspace(0.0, 42.0, 15))
-    min_score: float = 0.5
+    min_score: float = 0.4
     coarse_factor: float = 0.25
     fine_factor: float = 0.5
     # the central half of the image: no black corners after rotation, and less parallax
     # between canopy and soil, which scale differently with height
     keep_fraction: float = 0.5
+    # what is matched: "gray" (brightness), "chroma" (the red and green shares of
+    # brightness, blind to shadows and exposure), "highpass" (log brightness less its ~3 cm
+    # local mean, blind to slow light changes), or "chroma+highpass" (the default: on the
+    # held-out gardens under the on-board camera's own light it places no image more than
+    # 2 cm off, where brightness alone misplaces some; tools/bench_servo.py --feature)
+    feature: str = "chroma+highpass"
+    # the refinement matches only the central part of the image (None: all that is kept),
+    # where canopy and soil move least against each other with the scale
+    fine_keep_fraction: float | None = 0.2
 
 
 class Localiser:
@@ -133,17 +142,35 @@ class Localiser:
         self.config = config or LocaliserConfig()
         self.camera = camera
         self.px_per_cm = px_per_cm
-        gray = cv2.cvtColor(overhead_bgr, cv2.COLOR_BGR2GRAY)
+        gray = self._features(overhead_bgr, 3.0 * px_per_cm[0])
         self._levels = {f: cv2.resize(gray, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
                         for f in {self.config.coarse_factor, self.config.fine_factor}}
 
-    def _template(self, onboard_bgr: np.ndarray) -> np.ndarray:
-        gray = cv2.cvtColor(onboard_bgr, cv2.COLOR_BGR2GRAY)
-        h, w = gray.shape
+    def _features(self, bgr: np.ndarray, px_per_3cm: float) -> np.ndarray:
+        """The matched image of a BGR image (`px_per_3cm`: its scale, for the high-pass)."""
+        kind = self.config.feature
+        if kind == "gray":
+            return cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        f = bgr.astype(np.float32)
+        out = []
+        if "chroma" in kind:
+            total = f.sum(axis=2) + 30.0
+            out += [f[:, :, 2] / total * 255.0, f[:, :, 1] / total * 255.0]
+        if "highpass" in kind:
+            log = np.log1p(f.mean(axis=2))
+            local = cv2.GaussianBlur(log, (0, 0), max(1.0, px_per_3cm))
+            out.append((log - local) * 64.0)
+        return out[0] if len(out) == 1 else cv2.merge(out)
+
+    def _template(self, onboard_bgr: np.ndarray, keep_fraction: float | None = None
+                  ) -> np.ndarray:
+        k0 = self.camera.cm_per_px_at(0.0)
+        gray = self._features(onboard_bgr, 3.0 / k0)
+        h, w = gray.shape[:2]
         if self.camera.rotation_deg:
             m = cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), -self.camera.rotation_deg, 1)
             gray = cv2.warpAffine(gray, m, (w, h), flags=cv2.INTER_LINEAR)
-        k = self.config.keep_fraction
+        k = keep_fraction or self.config.keep_fraction
         kh, kw = round(h * k / 2), round(w * k / 2)
         return gray[h // 2 - kh: h // 2 + kh, w // 2 - kw: w // 2 + kw]
 
@@ -153,10 +180,10 @@ class Localiser:
         image = self._levels[factor]
         k = self.camera.cm_per_px_at(z_cm)
         sx, sy = self.px_per_cm[0] * k * factor, self.px_per_cm[1] * k * factor
-        th, tw = template.shape
+        th, tw = template.shape[:2]
         t = cv2.resize(template, (max(4, round(tw * sx)), max(4, round(th * sy))),
                        interpolation=cv2.INTER_AREA)
-        t_h, t_w = t.shape
+        t_h, t_w = t.shape[:2]
         cx = expected_cm[0] * self.px_per_cm[0] * factor
         cy = expected_cm[1] * self.px_per_cm[1] * factor
         wx = window_cm[0] * self.px_per_cm[0] * factor
@@ -181,7 +208,8 @@ class Localiser:
             raise LocalisationFailed("the on-board image is empty or not a colour image")
         cfg = self.config
         template = self._template(onboard_bgr)
-        if float(template.std()) < 2.0:
+        spread = template.reshape(-1, 1 if template.ndim == 2 else template.shape[2]).std(0)
+        if float(spread.max()) < (2.0 if cfg.feature == "gray" else 0.5):
             raise LocalisationFailed("the on-board image is featureless (covered or dark)")
         coarse = [(*self._search(template, expected_cm, z, cfg.coarse_factor, cfg.window_cm), z)
                   for z in cfg.heights_cm]
@@ -189,8 +217,10 @@ class Localiser:
         i = cfg.heights_cm.index(z_best)
         near = cfg.heights_cm[max(0, i - 1): i + 2]
         step_cm = 2.0 / (self.px_per_cm[0] * cfg.coarse_factor)
-        fine = [(*self._search(template, centre, z, cfg.fine_factor, (step_cm, step_cm)), z)
-                for z in near]
+        fine_template = (template if cfg.fine_keep_fraction is None
+                         else self._template(onboard_bgr, cfg.fine_keep_fraction))
+        fine = [(*self._search(fine_template, centre, z, cfg.fine_factor, (step_cm, step_cm)),
+                 z) for z in near]
         f_score, f_centre, f_z = max(fine, key=lambda t: t[0])
         if f_score >= score:
             score, centre, z_best = f_score, f_centre, f_z

@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim import GardenAppearance, OnboardCamera, render_onboard, render_overhead
+from drivers.sim import (
+    CaptureConditions,
+    GardenAppearance,
+    OnboardCamera,
+    render_onboard,
+    render_onboard_view,
+    render_overhead,
+)
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import load_placement
 from edge.garden.types import load_parameter_set
@@ -34,6 +41,29 @@ def scene():
     return frame, camera, Localiser(frame.image_bgr, (PX_PER_CM, PX_PER_CM), model)
 
 
+@pytest.fixture(scope="module")
+def held_out_scene():
+    """A held-out garden on day 45 and a capture of it drawn from the camera's own pose."""
+    from tools.heldout import held_out_gardens
+
+    garden = held_out_gardens(1)[0]
+    sim = GardenSimulator(garden.placement, load_parameter_set("calibrated"), garden.seed)
+    sim.run(45)
+    state, appearance = sim.state(), GardenAppearance(garden.seed)
+    frame = render_overhead(state, appearance, px_per_cm=PX_PER_CM)
+    camera = OnboardCamera(height_cm=70.0, resolution=(320, 240))
+    model = OnboardCameraModel(camera.focal_px, camera.resolution, camera.height_cm)
+    captures = iter(range(10_000))
+
+    def capture_at(x: float, y: float):
+        return render_onboard_view(state, appearance, camera, x, y,
+                                   conditions=CaptureConditions.draw(garden.seed, 45,
+                                                                     next(captures)),
+                                   soil_px_per_cm=PX_PER_CM)
+
+    return capture_at, Localiser(frame.image_bgr, (PX_PER_CM, PX_PER_CM), model)
+
+
 def test_calibration_fits_and_inverts(tmp_path):
     truth = np.array([[0.05, 0.002, 12.0], [-0.001, 0.049, 30.0]])
     mm = [(0, 0), (2700, 0), (0, 1200), (2700, 1200), (1300, 600)]
@@ -54,6 +84,36 @@ def test_localises_within_a_centimetre(scene):
         loc = localiser.localise(view.image_bgr, (x + off[0], y + off[1]))
         assert math.dist(loc.center_cm, (x, y)) < 1.0
         assert loc.score > 0.5
+
+
+def test_localises_its_own_view_of_an_unseen_garden(held_out_scene):
+    """The capture is drawn from the camera's pose under its own light, not warped from the
+    overhead image it is placed in."""
+    capture_at, localiser = held_out_scene
+    for x, y, off in ((50, 60, (5, -3)), (100, 90, (-4, 4)), (75, 40, (0, 2)),
+                      (60, 110, (3, 3))):
+        view = capture_at(x, y)
+        loc = localiser.localise(view.image_bgr, (x + off[0], y + off[1]))
+        assert math.dist(loc.center_cm, view.center_cm) < 1.0  # where the camera truly is
+
+
+def test_servo_loop_brings_the_tool_within_a_centimetre_on_an_unseen_garden(held_out_scene):
+    capture_at, localiser = held_out_scene
+    bias = (-4.0, 3.0)
+    moves = []
+
+    async def move(cmd):
+        moves.append(cmd)
+
+    async def capture():
+        x, y = moves[-1]
+        return capture_at(x + bias[0], y + bias[1]).image_bgr
+
+    for target in ((55.0, 70.0), (95.0, 45.0)):
+        moves.clear()
+        result = asyncio.run(servo_to(target, target, move, capture, localiser.localise))
+        tool = (moves[-1][0] + bias[0], moves[-1][1] + bias[1])
+        assert result.converged and math.dist(tool, target) <= 1.0
 
 
 def test_a_featureless_or_foreign_image_is_a_failure_not_a_position(scene):
