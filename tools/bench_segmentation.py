@@ -1,12 +1,15 @@
 #!/usr/bin/env python3
 """Benchmark segmentation of a full-bed overhead image (3478 x 1630 px, the paper's crop).
 
-For each variant (ONNX fp32, ONNX int8, and the same network in PyTorch eager from the
-training checkpoint) a fresh process loads the model, segments the image `--repeats`
-times and reports the median seconds per image and its peak resident memory (whole
-process, model and Python included).
+Speed: one process loads the ONNX variants (fp32, int8, fp32 with flip TTA) and segments
+the image with each in turn, `--repeats` rounds interleaved (so the machine's load falls on
+all alike), and prints the median and the best seconds per image and the int8 speed-up.
+Memory (`--memory`): for each variant (and the same network in PyTorch eager from a
+training checkpoint, `--checkpoint`, which needs the `train` extra) a fresh process loads
+the model, segments the image and reports its peak resident memory (whole process, model
+and Python included) and its seconds per image.
 
-    python tools/bench_segmentation.py [--repeats 3]
+    python tools/bench_segmentation.py [--repeats 5] [--memory] [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -42,36 +45,81 @@ def test_image() -> np.ndarray:
     return cv2.resize(np.hstack([half, half[:, ::-1]]), PAPER_CROP_PX, interpolation=cv2.INTER_AREA)
 
 
-def run_variant(variant: str, repeats: int) -> dict[str, float]:
-    image = test_image()
-    if variant in ("fp32", "int8", "fp32-flip-tta"):
-        from edge.perception.segmentation import SegmentationModel
+ONNX_VARIANTS = ("fp32", "int8", "fp32-flip-tta")
 
-        path = ROOT / "models" / ("segmentation_int8.onnx" if variant == "int8"
-                                  else "segmentation.onnx")
-        model = SegmentationModel.load(path, flip_tta=variant == "fp32-flip-tta")
+
+def onnx_model(variant: str):
+    from edge.perception.segmentation import SegmentationModel
+
+    path = ROOT / "models" / ("segmentation_int8.onnx" if variant == "int8"
+                              else "segmentation.onnx")
+    return SegmentationModel.load(path, flip_tta=variant == "fp32-flip-tta")
+
+
+class _TimedSession:
+    """An onnxruntime session that adds up the seconds spent in `run`."""
+
+    def __init__(self, session) -> None:
+        self.session, self.seconds = session, 0.0
+
+    def run(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self.session.run(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+
+def interleaved(repeats: int) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Seconds per image of each ONNX variant, the variants taking turns in one process,
+    and of those the seconds spent in onnxruntime (the network alone)."""
+    image = test_image()
+    models = {v: onnx_model(v) for v in ONNX_VARIANTS}
+    for model in models.values():  # warm each session on the full image once
+        model.segment(image, SCALE)
+        model.session = _TimedSession(model.session)
+    times: dict[str, list[float]] = {v: [] for v in ONNX_VARIANTS}
+    network: dict[str, list[float]] = {v: [] for v in ONNX_VARIANTS}
+    for _ in range(repeats):
+        for variant, model in models.items():
+            model.session.seconds = 0.0
+            t0 = time.perf_counter()
+            model.segment(image, SCALE)
+            times[variant].append(time.perf_counter() - t0)
+            network[variant].append(model.session.seconds)
+    return times, network
+
+
+def run_variant(variant: str, repeats: int, checkpoint: Path | None) -> dict[str, float]:
+    image = test_image()
+    if variant in ONNX_VARIANTS:
+        model = onnx_model(variant)
 
         def once() -> None:
             model.segment(image, SCALE)
     else:
         import torch
 
-        from edge.perception.segmentation import SegmentationModel
+        from edge.perception.segmentation import LOGITS, SegmentationModel
         from tools.seg.unet import UNet
 
         card_model = SegmentationModel.load(ROOT / "models" / "segmentation.onnx")
-        ckpt = torch.load(ROOT / "runs" / "segmentation_s6" / "checkpoint.pt",
-                          weights_only=False)
+        if checkpoint is None or not checkpoint.is_file():
+            raise SystemExit(f"no training checkpoint at {checkpoint} (train one with"
+                             " tools/train_segmentation.py; checkpoints are not shipped)")
+        ckpt = torch.load(checkpoint, weights_only=False)
         net = UNet(card_model.n_classes, ckpt["encoder"])
         net.load_state_dict(ckpt["model"])
         net.eval()
         torch.set_num_threads(2)
 
-        class Eager:
+        logits = card_model.card.onnx.output_layout == LOGITS
+
+        class Eager:  # gives what the card's graph gives
             def run(self, names, feeds):
                 with torch.inference_mode():
-                    x = torch.from_numpy(next(iter(feeds.values())))
-                    return [torch.softmax(net(x), 1).numpy()]
+                    y = net(torch.from_numpy(next(iter(feeds.values()))))
+                    return [(y if logits else torch.softmax(y, 1)).numpy()]
 
         card_model.session = Eager()
 
@@ -88,38 +136,66 @@ def run_variant(variant: str, repeats: int) -> dict[str, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--memory", action="store_true",
+                    help="also each variant in a fresh process: peak RSS and s per image")
+    ap.add_argument("--checkpoint", type=Path,
+                    default=ROOT / "runs" / "segmentation_s6" / "checkpoint.pt",
+                    help="training checkpoint for the PyTorch eager row of --memory")
     ap.add_argument("--variant", help=argparse.SUPPRESS)
     ap.add_argument("--update-card", action="store_true",
                     help="write the figures into models/segmentation*.json")
     args = ap.parse_args()
     if args.variant:
-        print(json.dumps(run_variant(args.variant, args.repeats)))
+        print(json.dumps(run_variant(args.variant, args.repeats, args.checkpoint)))
         return 0
+    # the fresh processes first: a child's peak RSS counts the pages it was forked with
+    fresh: dict[str, dict[str, float]] = {}
+    if args.memory:
+        print("each variant in a fresh process:")
+        for variant in (*ONNX_VARIANTS, "torch-eager"):
+            proc = subprocess.run([sys.executable, __file__, "--variant", variant, "--repeats",
+                                   str(args.repeats), "--checkpoint", str(args.checkpoint)],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                why = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+                print(f"{variant:>14}: not run: {why}")
+                continue
+            r = json.loads(proc.stdout.strip().splitlines()[-1])
+            fresh[variant] = {"fresh_process_s_per_image": r["s_per_image"],
+                              "peak_rss_mib": r["peak_rss_mib"]}
+            print(f"{variant:>14}: {r['s_per_image']:.3f} s per image,"
+                  f" peak RSS {r['peak_rss_mib']:.0f} MiB")
     print(f"full bed {PAPER_CROP_PX[0]} x {PAPER_CROP_PX[1]} px at"
-          f" {SCALE[0]:.2f} x {SCALE[1]:.2f} px/cm, median of {args.repeats}")
-    results = {}
-    for variant in ("fp32", "int8", "fp32-flip-tta", "torch-eager"):
-        proc = subprocess.run([sys.executable, __file__, "--variant", variant,
-                               "--repeats", str(args.repeats)], capture_output=True, text=True)
-        if proc.returncode != 0:
-            print(f"{variant:>12}: failed: {proc.stderr.strip().splitlines()[-1:]}")
-            continue
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
-        results[variant] = r
-        print(f"{variant:>12}: {r['s_per_image']:.3f} s per image,"
-              f" peak RSS {r['peak_rss_mib']:.0f} MiB")
-    if "fp32" in results and "int8" in results:
-        speedup = results["fp32"]["s_per_image"] / results["int8"]["s_per_image"]
-        print(f"int8 speed-up over fp32: {speedup:.2f}x")
+          f" {SCALE[0]:.2f} x {SCALE[1]:.2f} px/cm, {args.repeats} rounds interleaved in one"
+          " process")
+    times, network = interleaved(args.repeats)
+    results: dict[str, dict[str, float]] = {}
+    for variant, ts in times.items():
+        results[variant] = {"s_per_image": statistics.median(ts), "best_s": min(ts),
+                            "network_s": statistics.median(network[variant]),
+                            **fresh.get(variant, {})}
+        print(f"{variant:>14}: median {statistics.median(ts):.3f} s per image,"
+              f" best {min(ts):.3f} s; in onnxruntime {statistics.median(network[variant]):.3f} s")
+    speedup = results["fp32"]["s_per_image"] / results["int8"]["s_per_image"]
+    best = results["fp32"]["best_s"] / results["int8"]["best_s"]
+    net = results["fp32"]["network_s"] / results["int8"]["network_s"]
+    print(f"int8 speed-up over fp32: {speedup:.2f}x (median), {best:.2f}x (best); the network"
+          f" alone {net:.2f}x (the rest, resizing, tiling, softmax and argmax, is shared)")
+    print(f"peak RSS of this process (all three loaded): "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    for variant in fresh.keys() - results.keys():
+        results[variant] = fresh[variant]
     if args.update_card:
         for name in ("segmentation", "segmentation_int8"):
             card_path = ROOT / "models" / f"{name}.json"
             card = json.loads(card_path.read_text())
             card.setdefault("metrics", {})["benchmark"] = {
-                "protocol": "tools/bench_segmentation.py: full bed 3478 x 1630 px, median of"
-                            f" {args.repeats}, 2-core x86-64 CI machine, peak RSS of the whole"
-                            " process (simulator and renderer for the test image included)",
+                "protocol": "tools/bench_segmentation.py: full bed 3478 x 1630 px, median and"
+                            f" best of {args.repeats} rounds with the variants interleaved in"
+                            " one process, 2-core x86-64 CI machine; peak RSS (with --memory)"
+                            " of a fresh process per variant (simulator and renderer for the"
+                            " test image included)",
                 **{k: {m: round(v, 3) for m, v in r.items()} for k, r in results.items()},
             }
             card_path.write_text(json.dumps(card, indent=2) + "\n")

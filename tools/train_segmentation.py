@@ -34,7 +34,13 @@ from tools.seg.data import (
     sample_garden_seeds,
     save_samples,
 )
-from tools.seg.export import export_onnx, quantize_int8, write_card
+from tools.seg.export import (
+    OUTPUT_LAYOUT,
+    OUTPUT_NAME,
+    export_onnx,
+    quantize_int8,
+    write_card,
+)
 from tools.seg.unet import ENCODERS, UNet
 
 
@@ -181,7 +187,7 @@ def main() -> int:
                             f" ({sum(p.numel() for p in net.parameters())} parameters)",
             "onnx": {"file": onnx_path.name, "opset": 17, "input": "image",
                      "input_layout": "NCHW float32 RGB, (x / 255 - mean) / std",
-                     "output": "likelihoods", "output_layout": "NCHW float32 softmax"},
+                     "output": OUTPUT_NAME, "output_layout": OUTPUT_LAYOUT},
             "classes": ["background", *catalog.names],
             "colours_rgb": [list(catalog.background_rgb), *[list(t.label_rgb)
                                                            for t in catalog.types]],
@@ -219,7 +225,7 @@ def main() -> int:
             quantize_int8(onnx_path, int8_path, tiles)
             card8 = {**card, "name": int8_path.stem,
                      "onnx": {**card["onnx"], "file": int8_path.name},  # type: ignore[dict-item]
-                     "quantisation": "static int8 QDQ, per-channel weights,"
+                     "quantisation": "static QDQ, uint8 activations, per-channel int8 weights,"
                                      f" calibrated on {len(tiles)} training tiles"}
             write_card(int8_path.with_suffix(".json"), card8)
             print(f"exported {int8_path} and its card")

@@ -21,6 +21,7 @@ class OnnxIO(BaseModel):
     file: str
     input: str
     output: str
+    output_layout: str = ""
 
 
 class Normalisation(BaseModel):

@@ -43,6 +43,21 @@ class Segmentation:
         return cv2.resize(self.labels, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
+SOFTMAX, LOGITS = "NCHW float32 softmax", "NCHW float32 logits"
+OUTPUT_LAYOUTS = (SOFTMAX, LOGITS)
+"""What a segmentation model may give: likelihoods, or logits that `softmax_classes` turns
+into likelihoods (onnxruntime's softmax over the class axis of NCHW took about 40 % of a
+tile's inference time; numpy's is a few times faster)."""
+
+
+def softmax_classes(logits: np.ndarray) -> np.ndarray:
+    """Softmax over axis 1 of float32 (N, C, H, W) logits, in place; returns them."""
+    logits -= logits.max(axis=1, keepdims=True)
+    np.exp(logits, out=logits)
+    logits /= logits.sum(axis=1, keepdims=True)
+    return logits
+
+
 class SegmentationModel:
     """An ONNX segmentation model with its card; load with `SegmentationModel.load`."""
 
@@ -69,6 +84,10 @@ class SegmentationModel:
         if card.tile_overlap_px * 2 >= card.tile_px:
             raise ModelError(f"model card of {path}: tile overlap {card.tile_overlap_px} px is"
                              f" too large for {card.tile_px} px tiles")
+        if card.onnx.output_layout not in OUTPUT_LAYOUTS:
+            raise ModelError(f"model card of {path}: output layout"
+                             f" {card.onnx.output_layout!r} is not one of"
+                             f" {', '.join(map(repr, OUTPUT_LAYOUTS))}")
         session = open_session(path, threads)
         check_io(session, path, card.onnx.input, card.onnx.output, 3)
         model = cls(session, card, path, flip_tta=flip_tta)
@@ -83,7 +102,11 @@ class SegmentationModel:
         return len(self.card.classes)
 
     def _infer(self, batch: np.ndarray) -> np.ndarray:
-        return self.session.run([self.card.onnx.output], {self.card.onnx.input: batch})[0]
+        """Class likelihoods (N, C, H, W) of a batch of normalised tiles."""
+        out = self.session.run([self.card.onnx.output], {self.card.onnx.input: batch})[0]
+        if self.card.onnx.output_layout == LOGITS:
+            out = softmax_classes(out)
+        return out
 
     def _run(self, batch: np.ndarray) -> np.ndarray:
         out = self._infer(batch)

@@ -144,3 +144,31 @@ def test_flip_tta_averages_the_mirror_images_likelihoods() -> None:
     assert np.allclose(tta._run(batch), expected, atol=1e-5)
     out = tta._run(batch)
     assert np.allclose(out.sum(axis=1), 1.0, atol=1e-4)  # still likelihoods
+
+
+def test_likelihoods_come_from_the_logits_the_graph_gives(model) -> None:
+    assert model.card.onnx.output_layout == "NCHW float32 logits"
+    tile = np.random.default_rng(0).standard_normal((2, 3, 64, 64)).astype(np.float32)
+    raw = model.session.run(None, {model.card.onnx.input: tile})[0]
+    lik = model._run(tile)
+    assert np.allclose(lik.sum(axis=1), 1.0, atol=1e-5)
+    expected = np.exp(raw - raw.max(axis=1, keepdims=True))
+    expected /= expected.sum(axis=1, keepdims=True)
+    assert np.allclose(lik, expected, atol=1e-6)
+
+
+def test_a_card_with_an_unknown_output_layout_is_refused(tmp_path) -> None:
+    shutil.copy(DEFAULT_MODEL, tmp_path / "m.onnx")
+    card = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    card["onnx"]["output_layout"] = "NHWC uint8"
+    (tmp_path / "m.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="output layout 'NHWC uint8'"):
+        SegmentationModel.load(tmp_path / "m.onnx")
+
+
+def test_the_int8_copy_labels_a_garden_as_the_fp32_model_does(model, garden) -> None:
+    _, frame = garden
+    int8 = SegmentationModel.load(DEFAULT_MODEL.with_name("segmentation_int8.onnx"))
+    a = model.segment(frame.image_bgr, 5.8).labels
+    b = int8.segment(frame.image_bgr, 5.8).labels
+    assert (a == b).mean() > 0.97

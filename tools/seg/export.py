@@ -5,22 +5,28 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
-from tools.seg.unet import WithSoftmax
+from tools.seg.onnx_graph import LOGITS_NAME
+
+if TYPE_CHECKING:
+    import torch
 
 OPSET = 17
-INPUT_NAME, OUTPUT_NAME = "image", "likelihoods"
+INPUT_NAME, OUTPUT_NAME = "image", LOGITS_NAME
+OUTPUT_LAYOUT = "NCHW float32 logits"  # the app's softmax is faster than onnxruntime's
 
 
 def export_onnx(net: torch.nn.Module, path: Path, tile_px: int) -> None:
-    """Write `net` + softmax as one ONNX file: (N, 3, H, W) float32 -> (N, C, H, W)."""
+    """Write `net` as one ONNX file: (N, 3, H, W) float32 -> (N, C, H, W) logits."""
+    import torch
+
     net.eval()
     dummy = torch.zeros(1, 3, tile_px, tile_px)
     torch.onnx.export(
-        WithSoftmax(net), (dummy,), str(path), dynamo=False, opset_version=OPSET,
+        net, (dummy,), str(path), dynamo=False, opset_version=OPSET,
         input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
         dynamic_axes={INPUT_NAME: {0: "batch", 2: "height", 3: "width"},
                       OUTPUT_NAME: {0: "batch", 2: "height", 3: "width"}},
@@ -32,7 +38,9 @@ def write_card(path: Path, card: dict[str, object]) -> None:
 
 
 def quantize_int8(fp32_path: Path, int8_path: Path, calibration: Sequence[np.ndarray]) -> None:
-    """Static QDQ int8 quantisation (per-channel weights) calibrated on normalised tiles."""
+    """Static QDQ quantisation calibrated on normalised tiles: uint8 activations and
+    per-channel int8 weights (U8S8, the fast kernels of onnxruntime on x86-64 with VNNI
+    and on ARM; int8 activations ran at the speed of fp32 here)."""
     from onnxruntime.quantization import (
         CalibrationDataReader,
         QuantFormat,
@@ -53,7 +61,7 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration: Sequence[np.nda
     quant_pre_process(str(fp32_path), str(pre))
     try:
         quantize_static(str(pre), str(int8_path), Reader(), quant_format=QuantFormat.QDQ,
-                        per_channel=True, activation_type=QuantType.QInt8,
+                        per_channel=True, activation_type=QuantType.QUInt8,
                         weight_type=QuantType.QInt8)
     finally:
         pre.unlink(missing_ok=True)

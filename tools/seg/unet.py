@@ -109,14 +109,3 @@ class UNet(nn.Module):
         if y.shape[-2:] != size:
             y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
         return self.head(y)
-
-
-class WithSoftmax(nn.Module):
-    """The exported graph: normalised RGB in, per-pixel class likelihoods out."""
-
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.softmax(self.net(x), dim=1)
