@@ -25,6 +25,7 @@ import torch
 from torch.nn import functional as F
 
 from edge.perception.prunepoints import CROP_RADII
+from tools import card_text
 from tools.checkpoints import resume
 from tools.heldout import HeldOutSeedError, refuse_held_out
 from tools.pp.data import (
@@ -159,6 +160,7 @@ def main() -> int:
         write_card(path.with_suffix(".json"), {
             "name": path.stem,
             "task": "leaf-centre heatmap of one plant crop (prune-point identification)",
+            **card_text.PRUNEPOINTS,
             "architecture": "UNet, lite ResNet encoder, with a domain classifier behind a"
                             " gradient-reversal layer during training (not exported)",
             "onnx": {"file": path.name, "opset": 17, "input": "crop", "output": "heatmap",

@@ -23,10 +23,12 @@ import torch
 from torch.nn import functional as F
 
 from edge.garden.types import plant_catalog
+from tools import card_text
 from tools.checkpoints import resume
 from tools.heldout import HeldOutSeedError, refuse_held_out
 from tools.seg.data import (
     CAMERA_PX_PER_CM,
+    PHOTO_CYCLE_PREFIX,
     PatchSampler,
     build_dataset,
     garden_seeds,
@@ -96,6 +98,8 @@ def main() -> int:
         more = load_samples(extra)
         samples = [*samples, *more]
         print(f"added {len(more)} training images from {extra}")
+    photos = [smp for smp in samples if smp.cycle.startswith(PHOTO_CYCLE_PREFIX)]
+    rendered = [smp for smp in samples if not smp.cycle.startswith(PHOTO_CYCLE_PREFIX)]
     try:  # what is trained on: a cached or extra data file may hold other gardens
         training_seeds = refuse_held_out("train_segmentation", sample_garden_seeds(samples))
     except HeldOutSeedError as e:
@@ -183,6 +187,7 @@ def main() -> int:
         card = {
             "name": onnx_path.stem,
             "task": "semantic segmentation of an overhead garden image into plant types",
+            **card_text.SEGMENTATION,
             "architecture": f"UNet, ResNet encoder '{args.encoder}'"
                             f" ({sum(p.numel() for p in net.parameters())} parameters)",
             "onnx": {"file": onnx_path.name, "opset": 17, "input": "image",
@@ -199,10 +204,14 @@ def main() -> int:
             "tile_overlap_px": 32,
             "training": {
                 "tool": "tools/train_segmentation.py",
-                "data": f"{len(samples)} twin-camera images of"
-                        f" {len({smp.cycle for smp in samples})} random protocol"
+                "data": f"{len(rendered)} twin-camera images of"
+                        f" {len({smp.cycle for smp in rendered})} random protocol"
                         f" gardens (two of each type, half of them pruned), days {args.days},"
-                        " rendered at 11.6 px/cm by drivers/sim and reduced to model scale",
+                        " rendered at 11.6 px/cm by drivers/sim and reduced to model scale"
+                        + (f"; {len(photos)} tiles of real photos of"
+                           f" {len({smp.cycle for smp in photos})} gardens, masks corrected"
+                           " with tools/aggregate_labels.py (tools/photo_dataset.py)"
+                           if photos else ""),
                 "seed": args.seed, "garden_seeds": training_seeds,
                 "iterations": args.iterations, "batch": args.batch,
                 "patch_px": args.patch, "lr": args.lr,

@@ -83,11 +83,18 @@ def garden_seeds(cycles: int, seed: int) -> list[int]:
     return [seed * 1000 + c for c in range(cycles)]
 
 
+PHOTO_CYCLE_PREFIX = "photo-"
+"""Cycle names of real photos (tools/photo_dataset.py): no twin garden, no garden seed."""
+
+
 def sample_garden_seeds(samples: Sequence[Sample]) -> list[int]:
-    """The garden seeds the samples were rendered from (their cycle names end "-s<seed>"),
-    sorted; ValueError for a sample whose name does not say."""
+    """The garden seeds the rendered samples came from (their cycle names end "-s<seed>"),
+    sorted; real photos (cycle "photo-...") have none; ValueError for another sample whose
+    name does not say."""
     seeds = set()
     for smp in samples:
+        if smp.cycle.startswith(PHOTO_CYCLE_PREFIX):
+            continue
         m = re.search(r"-s(\d+)$", smp.cycle)
         if m is None:
             raise ValueError(f"training sample of cycle {smp.cycle!r} does not name its seed")
