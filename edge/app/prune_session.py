@@ -36,7 +36,13 @@ from edge.app.sensing import SensingJob
 from edge.garden.cuts import cut_effect
 from edge.garden.state import GardenState
 from edge.perception.prunepoints import PrunePointModel
-from edge.perception.servo import Localiser, OnboardCameraModel, check_cut, servo_to
+from edge.perception.servo import (
+    Localiser,
+    OnboardCameraModel,
+    StepRefused,
+    check_cut,
+    servo_to,
+)
 
 log = logging.getLogger(__name__)
 
@@ -361,7 +367,10 @@ class PruneSession:
         onboard = self.onboard
 
         async def move(point_cm: tuple[float, float]) -> None:
-            await garden.machinery.travel_over(point_cm, half=half)
+            try:
+                await garden.machinery.travel_over(point_cm, half=half)
+            except ValueError as exc:  # the bed's limits: outside the half
+                raise StepRefused(str(exc)) from None
             head[:] = [point_cm]
 
         async def look() -> Any:

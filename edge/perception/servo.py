@@ -27,6 +27,10 @@ class LocalisationFailed(Exception):
     """The on-board image could not be placed in the overhead image (reason in the message)."""
 
 
+class StepRefused(Exception):
+    """The gantry may not go where the servoing asked (outside the bed; why in the message)."""
+
+
 @dataclass(frozen=True)
 class OverheadCalibration:
     """Affine map between gantry mm (x, y) and overhead image pixels (col, row)."""
@@ -274,13 +278,18 @@ async def servo_to(
     """Bring the camera over `target_cm`: localise, step at most `max_step_cm`, repeat until
     within `aim_cm` (or `tolerance_cm` at the last of `max_iterations`).
 
-    `move` sends the gantry to a commanded bed position (cm), `capture` takes an on-board
-    image, `locate` places it (run in a worker thread, off the event loop).
+    `move` sends the gantry to a commanded bed position (cm), raising StepRefused where it
+    may not go (the run then fails with the reason, the gantry where it was); `capture`
+    takes an on-board image, `locate` places it (run in a worker thread, off the event
+    loop).
     """
     cfg = config or ServoConfig()
     cmd = start_cm
-    await move(cmd)
     steps: list[ServoStep] = []
+    try:
+        await move(cmd)
+    except StepRefused as exc:
+        return ServoResult(False, 0, cmd, None, f"step refused: {exc}", steps)
     for i in range(1, cfg.max_iterations + 1):
         image = await capture()
         try:
@@ -298,7 +307,10 @@ async def servo_to(
             break
         scale = min(1.0, cfg.max_step_cm / err)
         cmd = (cmd[0] + ex * scale, cmd[1] + ey * scale)
-        await move(cmd)
+        try:
+            await move(cmd)
+        except StepRefused as exc:
+            return ServoResult(False, i, cmd, err, f"step refused: {exc}", steps)
     return ServoResult(False, cfg.max_iterations, cmd, steps[-1].error_cm,
                        f"not within {cfg.tolerance_cm:g} cm after {cfg.max_iterations} iterations",
                        steps)

@@ -185,3 +185,30 @@ async def test_an_unanswered_operator_call_times_out_on_the_gardens_clock(
     timed_out = await probe.wait_for("/event", lambda m: m.json()["type"] == "operator timeout")
     assert timed_out.json()["timeout_s"] == 600.0
     assert app.journal.rows("prunes") == []
+
+
+async def test_servoing_that_would_leave_the_bed_is_a_failed_servoing(make_app, probe: Probe,
+                                                                     monkeypatch) -> None:
+    """A correction past the bed's edge is refused by the bed's limits: that cut is not
+    made (servo_failure = skip), and the session goes on instead of failing."""
+    import functools
+
+    import edge.perception.servo as servo
+    from edge.perception.servo import Localisation, Localiser, ServoConfig
+
+    def beyond_the_edge(self, image, expected):  # "the camera is 160 cm past the target"
+        return Localisation((expected[0], expected[1] + 160.0), 0.0, 0.9)
+
+    monkeypatch.setattr(Localiser, "localise", beyond_the_edge)
+    monkeypatch.setattr(servo, "ServoConfig", functools.partial(ServoConfig, max_step_cm=200.0))
+    app = await make_app(local(31, 12, 5), servo=True,
+                         camera='source = "twin"\ntwin_px_per_cm = 4.0\npx_per_cm = 4.0')
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
+    done = await probe.wait_for("cmd/prune/result", lambda m: m.json()["status"] in
+                                ("done", "failed"), timeout_s=60)
+    assert done.json()["status"] == "done" and done.json()["detail"]["not_cut"] == ["kale_1"]
+    failed = await probe.wait_for("/event", lambda m: m.json()["type"] == "servo failed")
+    assert "step refused" in failed.json()["reason"] and "outside bed half" in \
+        failed.json()["reason"]
+    assert world_of(app.machinery).cuts == []

@@ -185,3 +185,27 @@ def test_cut_check(scene):
     assert check_cut(before, after).leaf_gone
     with pytest.raises(ValueError):
         check_cut(before, after[:10])
+
+
+def test_a_step_the_gantry_refuses_ends_the_run_as_a_failure():
+    from edge.perception.servo import Localisation, StepRefused
+
+    moves = []
+
+    async def move(cmd):
+        if cmd[1] > 150.0:
+            raise StepRefused(f"point {cmd} is outside the bed")
+        moves.append(cmd)
+
+    async def capture():
+        return np.ones((8, 8, 3), np.uint8)
+
+    def far_below(image, expected):  # the camera seems 3 cm short of the edge target
+        return Localisation((expected[0], expected[1] - 3.0), 0.0, 0.9)
+
+    result = asyncio.run(servo_to((50.0, 149.0), (50.0, 149.0), move, capture, far_below))
+    assert not result.converged and result.reason.startswith("step refused: point")
+    assert moves == [(50.0, 149.0)]  # the gantry stayed where it was
+    with_refused_start = asyncio.run(servo_to((50.0, 151.0), (50.0, 151.0), move, capture,
+                                              far_below))
+    assert not with_refused_start.converged and with_refused_start.iterations == 0
