@@ -26,8 +26,10 @@ def main() -> int:
     ap.add_argument("--start-day", type=int, default=1)
     ap.add_argument("--tool", choices=("rotary", "shears"), default="rotary")
     ap.add_argument("--out", type=Path, default=Path("out/bench_demo"))
+    ap.add_argument("--tracker", choices=("bfs", "kmeans", "mixed"), default="kmeans")
     args = ap.parse_args()
-    options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool, out=args.out)
+    options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool, out=args.out,
+                          tracker=args.tracker)
     t0 = time.perf_counter()
     run = asyncio.run(run_demo(options))
     ran_s = time.perf_counter() - t0

@@ -61,6 +61,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--prune-every", type=int, default=5, help="days between prune sessions")
     demo.add_argument("--no-servo", action="store_true", help="cut at the planned points")
     demo.add_argument("--seed", type=int, default=1, help="the garden's seed (cycle number)")
+    demo.add_argument("--tracker", choices=("bfs", "kmeans", "mixed"), default="kmeans",
+                      help="bounding-disk tracker of the pipeline (default kmeans)")
     demo.add_argument("--reach-cm", type=float,
                       help="how far from its tip the tool takes leaves in the world "
                            "(default: rotary 4, shears 2)")
@@ -142,7 +144,7 @@ def _demo(args: argparse.Namespace) -> int:
     options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool,
                           out=args.out, first_prune_day=args.first_prune_day,
                           prune_every_days=args.prune_every, servo=not args.no_servo,
-                          seed=args.seed, reach_cm=args.reach_cm,
+                          seed=args.seed, tracker=args.tracker, reach_cm=args.reach_cm,
                           take_probability=args.take_probability,
                           recovery_days=args.recovery_days)
     t0 = time.perf_counter()

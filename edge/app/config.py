@@ -294,7 +294,9 @@ class PerceptionConfig(_Model):
     model: Path = Path("models/segmentation.onnx")
     flip_tta: bool = Field(True, description="also segment the mirror image and average "
                                              "(better labels, twice the time)")
-    tracker: Literal["bfs", "kmeans", "mixed"] = "mixed"
+    tracker: Literal["bfs", "kmeans", "mixed"] = Field(
+        "kmeans", description="K-Means: the best of the three on gardens grown with the "
+        "calibrated set (edge/tracking/mixed.py says why)")
     prune_points: Literal["model", "baseline"] = "baseline"
     prune_point_model: Path = Path("models/prunepoints.onnx")
     history_days: int = Field(5, ge=2, le=30, description="states used for the shrink trend")

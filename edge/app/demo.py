@@ -53,6 +53,7 @@ class DemoOptions:
     time_scale: float = 2000.0
     twin_px_per_cm: float = 5.8
     seed: int = 1
+    tracker: str = "kmeans"
     # the chosen tool's cut in the world (None: TwinConfig's defaults)
     reach_cm: float | None = None
     take_probability: float | None = None
@@ -66,6 +67,8 @@ class DemoOptions:
                             " <= 120")
         if self.segmentation not in ("onnx", "twin-truth"):
             raise UserError("segmentation must be onnx or twin-truth")
+        if self.tracker not in ("bfs", "kmeans", "mixed"):
+            raise UserError(f"--tracker must be bfs, kmeans or mixed, got {self.tracker!r}")
 
 
 @dataclass
@@ -113,7 +116,7 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
         "camera": {"source": "twin", "twin_px_per_cm": options.twin_px_per_cm,
                    "px_per_cm": options.twin_px_per_cm},
         "perception": {"segmentation": options.segmentation,
-                       "model": str(MODELS_DIR / "segmentation.onnx"), "tracker": "mixed",
+                       "model": str(MODELS_DIR / "segmentation.onnx"), "tracker": options.tracker,
                        "prune_points": options.prune_points,
                        "prune_point_model": str(MODELS_DIR / "prunepoints.onnx"),
                        "servo": options.servo, "onboard_camera": "twin",

@@ -1,6 +1,6 @@
 """Bounding-disk tracking (seed paper, section V): label maps -> each plant's disk per day.
 
-    tracker = make_tracker("mixed", placement)            # or "bfs", "kmeans"
+    tracker = make_tracker("kmeans", placement)           # or "bfs", "mixed"
     for frame in frames:                                  # LabelFrame per day, in order
         tracked = tracker.update(frame)                   # TrackedState: GardenState + per
                                                           # plant tracker name and confidence
@@ -8,6 +8,7 @@
 """
 
 from edge.tracking.base import (
+    HIDDEN,
     PRIOR,
     WILTING,
     DiskTracker,
@@ -33,6 +34,7 @@ from edge.tracking.mixed import MixedRule, MixedTracker
 from edge.tracking.state import TrackedState
 
 __all__ = [
+    "HIDDEN",
     "PRIOR",
     "TRACKERS",
     "WILTING",

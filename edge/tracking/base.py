@@ -15,25 +15,36 @@ inside these bounds; the commit then
   - moves the centre `center_blend` of the way to the centroid (the research code's mean of
     old centre and centroid), at most `max_center_step_cm` a day (research: about 7 px, 0.6 cm),
     and keeps it within `max_seed_offset_fraction` of the radius from the seed (a rule of ours:
-    a plant's stem stays at its seed, only its canopy leans);
+    a plant's stem stays at its seed; the default 0 keeps the centre there);
+  - for a plant hidden under other plants (`hidden_keeps_radius`: its disk shows more of
+    other types than of soil), does not let the radius shrink: the leaves over it, not a
+    cut, explain what it does not show; fully hidden, it keeps its radius (HIDDEN);
   - for a plant that was visible and now shows fewer than `min_visible_cm2` of its type in its
-    search disk (fully occluded), shrinks the disk with the simulator's wilting model (the
-    parameter set's wilting days and final radius) from the radius it had when it disappeared,
-    stage WILTING; it is never dropped and is measured again as soon as it shows;
+    search disk without other plants over it, shrinks the disk with the simulator's wilting
+    model (the parameter set's wilting days and final radius) from the radius it had when it
+    disappeared, stage WILTING; it is never dropped and is measured again as soon as it shows;
   - a plant never seen yet stays a seed of radius 0 at its seed position (GERMINATION).
 Confidence (0..1) per plant: for a measured disk, the fraction of its pixels that are of the
 plant's type, halved when the measurement sat on a radius bound (the limits, not the image,
 decided the radius); 0.5 for a plant seen but too small for a disk; 1 for a seed not yet up
 (the image shows nothing there); for a wilting, occluded plant 0.5 x (radius / radius when it
 disappeared), falling as it stays hidden.
-Which rules, and why (mean circle IoU against the true disks on the rendered 60-day cycle of
-tools/eval_tracking.py, ground-truth / synthetic-error label maps; defaults 0.734 / 0.714):
-  - the research code's 0.9x shrink clamp is kept (0.85 scores the same, 0.733 / 0.712);
-  - its 1.1x growth clamp is off: the simulator's ample-water prediction already bounds
-    growth per plant, and calibrated plants grow far more than 10 % a day in their fast phase
-    (turnip 4 -> 40 cm in ten days), where the clamp makes disks lag (0.692 / 0.672);
-  - its centre step (0.6 cm a day) and centre blend (0.5) are kept; our seed-offset rule
-    (0.2 x radius) adds the most: 0.5 x radius scores 0.685 / 0.661, none 0.674 / 0.649.
+Which rules, and why. Today's figures (mean circle IoU over days 20-60 against the true
+disks, true label maps at 3 px/cm) come from four gardens that are not the held-out ones
+(random protocol placements from default_rng(31337), garden seeds 4242-4245, K-Means):
+  - centre at the seed (max_seed_offset_fraction 0 instead of 0.2): 0.564 -> 0.666 on the
+    first three (the simulator's disks never leave their seed; a leaning canopy pulls the
+    centroid away, and 0.2 r is 5 cm on a 25 cm plant);
+  - hidden plants keep their radius: 0.666 -> 0.699 (a third of the plant-days after day 20
+    show less than 20 % of their disk; the 0.9x clamp shrank them by a tenth a day, then the
+    wilting model took them); letting them grow by a share of the ample-water prediction
+    (0.15-0.5) gained nothing consistent (0.691-0.702);
+  - the research code's 0.9x shrink clamp is kept, for plants not hidden: what a cut takes
+    shows soil, not other plants;
+  - its 1.1x growth clamp stays off: the simulator's ample-water prediction already bounds
+    growth per plant, and calibrated plants grow far more than 10 % a day in their fast phase;
+  - a wider radius bound (the type's mean r_max + 2 sd in the prediction) changed nothing
+    (0.561 against 0.564): disks of plants that show themselves are not held by the bound.
 """
 
 from __future__ import annotations
@@ -56,6 +67,8 @@ PRIOR = "prior"
 """Tracker name of a disk carried over from the prior state (a seed not yet seen)."""
 WILTING = "wilting"
 """Tracker name of a fully occluded plant's disk, shrunk with the wilting model."""
+HIDDEN = "hidden"
+"""Tracker name of a plant hidden under other plants' leaves, kept at its last radius."""
 
 
 @dataclass(frozen=True)
@@ -70,8 +83,9 @@ class TrackingLimits:
     min_shrink_ratio: float = 0.9
     center_blend: float = 0.5
     max_center_step_cm: float = 0.6
-    max_seed_offset_fraction: float | None = 0.2
+    max_seed_offset_fraction: float | None = 0.0
     min_visible_cm2: float = 0.2
+    hidden_keeps_radius: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_shrink_ratio <= 1.0:
@@ -243,7 +257,17 @@ class DiskTracker(ABC):
             old = prior.disks[pid]
             m, name = chosen[pid]
             lo, up = bounds.lower_cm[pid], bounds.upper_cm[pid]
-            if m.visible_px >= min_px:
+            hidden = lim.hidden_keeps_radius and old.radius_cm > 0 and self._hidden(frame, old, pid)
+            if hidden:  # other plants' leaves over it, not soil: it did not shrink
+                lo = max(lo, old.radius_cm)
+                up = max(up, lo)
+            if hidden and m.visible_px < min_px:
+                disks[pid] = Disk(old.center_cm, lo)
+                stages[pid] = prior.stages[pid] if prior.stages[pid].visible else Stage.GROWTH
+                names[pid] = HIDDEN
+                conf[pid] = 0.25
+                self._occluded_days[pid] = 0
+            elif m.visible_px >= min_px:
                 r = float(np.clip(m.radius_cm, lo, up))
                 at_bound = m.radius_cm >= up - 1e-6 or (lo > 0 and m.radius_cm <= lo + 1e-6)
                 center = self._move_center(old.center_cm, m.centroid_cm, p.seed_cm, r, gap)
@@ -271,6 +295,17 @@ class DiskTracker(ABC):
         garden = GardenState(frame.day, self.placement, disks, stages)
         self._state = TrackedState(garden, names, conf)
         return self._state
+
+    def _hidden(self, frame: LabelFrame, disk: Disk, pid: str) -> bool:
+        """Whether the plant's disk shows more of other plants than of soil where it does
+        not show itself (occluded rather than shrunk or gone)."""
+        labels = _disk_labels(frame, disk)
+        if labels is None:
+            return False
+        own = labels == self.label_ids[pid]
+        soil = np.count_nonzero(labels == 0)
+        others = labels.size - soil - np.count_nonzero(own)
+        return others > soil
 
     def _move_center(self, old: tuple[float, float], centroid: tuple[float, float] | None,
                      seed: tuple[float, float], radius_cm: float,

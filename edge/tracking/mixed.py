@@ -1,27 +1,24 @@
 """The mixed tracker (seed paper, section V): K-Means for large plants and early, less
 occluded days, BFS for dense, small plants; both measured from one shared prior each day.
 
-The rule (MixedRule) is configurable. Its default: K-Means for large plants (prior radius at
-least 10 cm, any type) whose prior disk is at most 10 % covered by other types' pixels, BFS for
-everything else (small, dense, occluded plants). It comes from tools/eval_tracking.py --sweep
-on a rendered 60-day paper-20 cycle (calibrated parameters, 3 px/cm), scored by mean circle
-IoU against the true disks over all types and days, on ground-truth label maps ("clean") and
-on label maps with synthetic segmentation errors (--noise 0.1, "noisy"):
-    tracker / rule                                  clean IoU   noisy IoU
-    BFS                                               0.734       0.714
-    K-Means                                           0.741       0.669
-    mixed, default (r >= 10 cm, occlusion <= 0.1)     0.731       0.714
-    mixed, large types (r_max >= 25), occl. <= 0.1    0.735       0.705
-    mixed, any plant with occlusion <= 0.1            0.744       0.693
-    mixed, K-Means for all up to day 10 / day 20      0.736/0.747 0.685/0.687
-K-Means gains on clean labels through small, early plants and loses most on noisy labels
-through the same plants (stray specks near seeds and small plants); on large, unoccluded
-plants BFS and K-Means agree within about 0.01. The default gives K-Means only the plants
-where it is safe: it ties the most robust tracker (BFS) on noisy labels, which is what the
-segmentation model delivers, and is within 0.016 of the best variant on clean labels, while
-the best clean-label variants (K-Means for all up to day 20, or for any plant with occlusion
-<= 0.1) lose 0.027 and 0.021 on noisy labels and pure K-Means 0.045. In this twin the mixed
-rule thus buys robustness, not accuracy over BFS.
+The rule (MixedRule) is configurable; its default gives K-Means the large plants (prior
+radius at least 10 cm) whose prior disk is at most 10 % covered by other types' pixels.
+It was tuned on one rendered garden of an earlier calibrated set with smaller plants. On
+gardens grown with today's set it loses to K-Means alone, which is the app's default
+tracker now. On four gardens that are not the held-out ones (random protocol placements
+from default_rng(31337), seeds 4242-4245, true labels at 3 px/cm, days 20-60, the limits
+of edge.tracking.base):
+    tracker    ACU    PPI    circle IoU (worst garden)
+    BFS        0.316  0.857  0.582 (0.527)
+    K-Means    0.372  0.905  0.698 (0.635)
+    mixed      0.319  0.856  0.585 (0.529)
+    true disks 0.363  0.988  1
+The paper's figures of merit choose K-Means as well: it has both the highest ACU (the share
+of a disk its plant fills) and the highest PPI (the share of a plant's pixels inside its
+disk). BFS floods from the centre through the plant's own pixels, so a neighbour's leaf
+across the plant cuts off its far side; K-Means takes every pixel of the type nearer to
+its plant than to the type's other plant. On the ten held-out gardens (tools/eval_tracking.py
+--held-out 10) K-Means gives 0.748 with true labels and 0.737 with the segmentation model's.
 """
 
 from __future__ import annotations

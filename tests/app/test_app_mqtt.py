@@ -85,7 +85,8 @@ async def test_refused_while_estopped_then_unlock(make_app, probe: Probe) -> Non
     done = await probe.wait_for("cmd/estop/result", result("estop", "done"))
     assert "payload ignored" in done.json()["reason"]
     assert app.machine.state == AppState.ESTOPPED
-    assert app.machinery.emulator.estopped
+    # the E went out before the result; the emulator reads it off the wire a moment later
+    await until(lambda: app.machinery.emulator.estopped, timeout_s=5.0)
     probe.command("prune", "{}")
     refused = await probe.wait_for("cmd/prune/result", result("prune", "refused"))
     assert refused.json()["reason"] == "cannot trigger prune while e-stopped: unlock first"

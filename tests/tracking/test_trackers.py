@@ -7,6 +7,7 @@ import pytest
 
 from edge.garden.state import Bed, Disk, GardenState, Placement, Plant, Stage
 from edge.tracking import (
+    HIDDEN,
     PRIOR,
     WILTING,
     BFSTracker,
@@ -40,7 +41,7 @@ def test_filled_disks_of_a_simulated_garden_are_recovered(name, paper20, params,
     assert len(shown) >= 6  # by day 20 the calibrated garden's big plants cover some others
     ious = [circle_iou(final.garden.disks[p.id], truth.disks[p.id]) for p in shown]
     assert float(np.mean(ious)) > 0.8 and min(ious) > 0.6
-    assert set(final.tracker.values()) <= {name, "bfs", "kmeans", PRIOR, WILTING}
+    assert set(final.tracker.values()) <= {name, "bfs", "kmeans", PRIOR, WILTING, HIDDEN}
     assert all(0.0 <= c <= 1.0 for c in final.confidence.values())
     doc = final.to_dict()
     assert {"tracker", "confidence", "radius_cm"} <= set(doc["plants"]["kale_1"])
