@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -37,12 +38,23 @@ def _command_of(argv: Sequence[str]) -> str | None:
     return None
 
 
+def _version() -> str:
+    """The installed package's version ("unknown" when run from a bare source tree)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("polyprune")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The polyprune parser: with `argv`, only the subcommand it names when that is known
     (REGISTRARS), otherwise every subcommand."""
     parser = _Parser(prog="polyprune", description=__doc__)
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more logging (-vv: debug)")
+    parser.add_argument("--version", action="version", version=f"polyprune {_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     command = _command_of(argv) if argv is not None else None
     modules = [m for m, commands in REGISTRARS.items() if command in commands] or REGISTRARS
@@ -65,6 +77,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `polyprune journal list | head`: the reader has had enough
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the exit's flush does not fail again
+        return 0
 
 
 if __name__ == "__main__":

@@ -19,6 +19,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from tools.train_extra import require_torch
+
+require_torch("train_segmentation")
+
 import torch
 from torch.nn import functional as F
 

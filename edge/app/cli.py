@@ -141,6 +141,14 @@ def _demo(args: argparse.Namespace) -> int:
     from edge.app.demo import DemoOptions, run_demo
     from edge.app.demo_report import write_report
 
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        probe = args.out / ".polyprune-write-check"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"--out {args.out}: cannot write the report there"
+                        f" ({exc.strerror or exc})") from None
     options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool,
                           out=args.out, first_prune_day=args.first_prune_day,
                           prune_every_days=args.prune_every, servo=not args.no_servo,

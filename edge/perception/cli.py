@@ -30,6 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_segment)
 
 
+LOSSLESS_MASK_SUFFIXES = (".png", ".bmp", ".tif", ".tiff")
+
+
 def read_image(path: Path) -> np.ndarray:
     """A BGR image from a file, with a clear error when it is missing or not an image."""
     if not path.is_file():
@@ -49,6 +52,10 @@ def colour_mask(labels: np.ndarray) -> np.ndarray:
 
 
 def run_segment(args: argparse.Namespace) -> int:
+    if args.out is not None and args.out.suffix.lower() not in LOSSLESS_MASK_SUFFIXES:
+        raise UserError(f"--out {args.out}: a mask must be lossless"
+                        f" ({', '.join(LOSSLESS_MASK_SUFFIXES)}): a lossy format blends the"
+                        " label colours into colours no label has")
     if len(args.px_per_cm) not in (1, 2) or min(args.px_per_cm) <= 0:
         raise UserError("--px-per-cm takes one or two positive numbers")
     scale = tuple(args.px_per_cm) if len(args.px_per_cm) == 2 else args.px_per_cm[0]

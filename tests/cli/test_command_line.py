@@ -1,0 +1,63 @@
+"""The `polyprune` command as a shell user meets it: --version, a closed pipe, unwritable
+outputs, lossy masks, and the training tools without the train extra."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge.cli import main
+from tools.train_extra import INSTALL, require_torch
+
+POLYPRUNE = [sys.executable, "-m", "edge.cli"]
+
+
+def test_version_names_the_package(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.startswith("polyprune ")
+
+
+def test_a_reader_that_stops_early_gets_no_traceback():
+    """More output than a pipe holds (about 67 kB), read 10 bytes of it: `... | head`."""
+    proc = subprocess.Popen([*POLYPRUNE, "sim", "--days", "120", "--policy", "none,analytic",
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.read(10)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0 and "Traceback" not in err, err
+
+
+def test_a_demo_report_folder_that_cannot_be_written_is_one_line(tmp_path: Path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    proc = subprocess.run([*POLYPRUNE, "demo", "--days", "2", "--out", str(blocker / "x")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == (f"polyprune: --out {blocker / 'x'}: cannot write the report"
+                                   " there (Not a directory)")
+
+
+def test_a_lossy_mask_format_is_refused(tmp_path: Path, capsys):
+    import cv2
+
+    image = tmp_path / "capture.png"
+    cv2.imwrite(str(image), np.full((64, 64, 3), 90, np.uint8))
+    assert main(["segment", str(image), "--out", str(tmp_path / "mask.jpg")]) == 2
+    assert "a mask must be lossless (.png" in capsys.readouterr().err
+    assert not (tmp_path / "mask.jpg").exists()
+
+
+def test_the_training_tools_say_how_to_install_torch(monkeypatch):
+    import importlib.util
+
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(SystemExit) as done:
+        require_torch("train_segmentation")
+    assert done.value.code == f"train_segmentation: needs PyTorch, which the `train` extra" \
+                              f" installs: {INSTALL}"
