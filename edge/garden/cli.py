@@ -23,13 +23,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--placement", default="paper-20",
                    help=f"seed placement JSON file or packaged name ({', '.join(PLACEMENTS)})")
     p.add_argument("--days", type=int, default=60, help="cycle length in days (default 60)")
-    p.add_argument("--policy", default="none,analytic",
-                   help=f"policy or comma-separated policies to compare ({', '.join(POLICIES)})")
+    p.add_argument("--policy", default="none,analytic", type=_policies,
+                   help=f"policy or comma-separated policies to compare ({', '.join(POLICIES)};"
+                        " default none,analytic)")
     p.add_argument("--params", default=DEFAULT_PARAMS,
                    help=f"parameter set ({', '.join(PARAMETER_SETS)}) or a JSON file")
     p.add_argument("--seed", type=int, default=0, help="random seed of the garden")
-    p.add_argument("--cut", default="ideal",
-                   help=f"what a cut does beyond the prune rate ({', '.join(CUT_EFFECTS)}):"
+    p.add_argument("--cut", default="ideal", choices=tuple(CUT_EFFECTS),
+                   help="what a cut does beyond the prune rate:"
                         " ideal is AlphaGardenSim's, rotary also stops the plant's growth"
                         " for 10 days (default ideal)")
     p.add_argument("--first-prune-day", type=int, default=None,
@@ -41,12 +42,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_sim)
 
 
+def _policies(text: str) -> list[str]:
+    """--policy: one or more known policy names, comma-separated."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("needs at least one policy name")
+    unknown = [n for n in names if n not in POLICIES]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown policy {unknown[0]!r} (choose from {', '.join(POLICIES)})")
+    return names
+
+
 def run_sim(args: argparse.Namespace) -> int:
     if args.days < 1:
         raise UserError(f"--days must be a positive number of days, got {args.days}")
-    names = [n.strip() for n in args.policy.split(",") if n.strip()]
-    if not names:
-        raise UserError("--policy needs at least one policy name")
+    names = args.policy
     placement = load_placement(args.placement)
     params = load_parameter_set(args.params)
     cut = cut_effect(args.cut)

@@ -21,7 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--labels", type=Path, required=True, help="folder of day_NNN.png label maps")
     p.add_argument("--placement", required=True,
                    help=f"seed placement JSON file or packaged name ({', '.join(PLACEMENTS)})")
-    p.add_argument("--tracker", default="kmeans", help=f"one of {', '.join(TRACKERS)}")
+    p.add_argument("--tracker", default="kmeans", choices=TRACKERS,
+                   help="bounding-disk tracker (default kmeans)")
     p.add_argument("--params", default="calibrated",
                    help=f"simulator parameter set ({', '.join(PARAMETER_SETS)}) or a JSON file")
     p.add_argument("--out", type=Path,

@@ -43,7 +43,7 @@ def test_the_cut_effect_is_chosen_and_named(capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--cut", "blade"], "unknown cut 'blade' (choose from ideal, rotary, shears)"),
+        (["--cut", "blade"], "argument --cut: invalid choice: 'blade' (choose from 'ideal',"),
         (["--placement", "missing.json"], "cannot read placement file missing.json"),
         (["--policy", "magic"], "unknown policy 'magic'"),
         (["--days", "-3"], "--days must be a positive number of days"),

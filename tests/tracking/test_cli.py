@@ -54,7 +54,7 @@ def test_corrupt_label_image_is_named(cycle_dir):
 
 
 @pytest.mark.parametrize(("extra", "message"), [
-    (["--tracker", "magic"], "unknown tracker 'magic'"),
+    (["--tracker", "magic"], "argument --tracker: invalid choice: 'magic'"),
     (["--labels", "nowhere"], "label folder nowhere does not exist"),
 ])
 def test_bad_arguments_one_line(cycle_dir, extra, message):
