@@ -9,7 +9,7 @@ import numpy as np
 
 from drivers.sim import GardenAppearance, render_overhead
 from edge.garden.sim import GardenSimulator
-from edge.garden.state import load_placement
+from edge.garden.state import GardenState, load_placement
 from edge.garden.types import load_parameter_set, plant_catalog
 from edge.perception.cli import colour_mask
 from tools.aggregate_labels import main as aggregate
@@ -81,3 +81,30 @@ def test_aggregation_propose_then_apply_relabels_a_region(tmp_path):
     doc["regions"][0]["corrected_label"] = "tomato"
     (review / "regions.json").write_text(json.dumps(doc))
     assert aggregate(["apply", str(review), "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_segment_takes_its_scale_from_a_bed_half_capture(tmp_path):
+    """Without --px-per-cm a capture spans a bed half: its scale is its size over 150 cm."""
+    frame = _scene(tmp_path)
+    proc = _polyprune("segment", str(tmp_path / "day31.png"), "--out",
+                      str(tmp_path / "mask.png"))
+    assert proc.returncode == 0, proc.stderr
+    assert f"at {frame.px_per_cm_x:.2f} x {frame.px_per_cm_y:.2f} px/cm" in proc.stdout
+
+
+def test_segment_prior_from_what_track_writes(tmp_path):
+    from edge.tracking.state import TrackedState
+
+    _scene(tmp_path)
+    day30 = GardenState.from_dict(json.loads((tmp_path / "day30.json").read_text()))
+    ids = [p.id for p in day30.plants]
+    tracked = [TrackedState(day30, dict.fromkeys(ids, "kmeans"), dict.fromkeys(ids, 1.0))
+               .to_dict()]
+    (tmp_path / "states.json").write_text(json.dumps(tracked))
+    proc = _polyprune("segment", str(tmp_path / "day31.png"), "--out",
+                      str(tmp_path / "mask.png"), "--prior", str(tmp_path / "states.json"))
+    assert proc.returncode == 0 and "with the location prior" in proc.stdout, proc.stderr
+    proc = _polyprune("segment", str(tmp_path / "day31.png"), "--out",
+                      str(tmp_path / "mask.png"), "--prior", str(tmp_path / "states.json"),
+                      "--prior-day", "12")
+    assert proc.returncode == 2 and "holds no tracked state of day 12" in proc.stderr
