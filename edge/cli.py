@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from edge.errors import UserError
+from edge.logs import configure as configure_logging
 
 # Modules that add subcommands, with the subcommands each adds: each has
 # `register(subparsers)`; the parser stores the handler in `func`, which takes the parsed
@@ -68,7 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    configure_logging(level)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)

@@ -10,6 +10,7 @@ from typing import Any
 
 from edge.app.clock import Clock
 from edge.app.journal_thread import JournalThread
+from edge.logs import event_level, event_line
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +46,7 @@ class Reporter:
         """One event: logged, published, given to every listener."""
         doc = {"type": event_type, "cycle": self.cycle, "at": self.clock.now().isoformat(),
                **fields}
-        log.info("event %s", doc)
+        log.log(event_level(doc), "%s", event_line(doc))
         if self.publish_event is not None:
             self.publish_event(doc)
         for listener in tuple(self._listeners):
