@@ -49,7 +49,8 @@ def event_line(doc: Mapping[str, Any]) -> str:
     return f"{doc.get('type', 'event')}: {fields}" if fields else str(doc.get("type", "event"))
 
 
-_WARNING_EVENTS = ("missed", "operator timeout", "not commissioned", "prune skipped")
+# a missed task's warning is the schedule runner's own line; its event stays information
+_WARNING_EVENTS = ("operator timeout", "not commissioned", "prune skipped")
 
 
 def event_level(doc: Mapping[str, Any]) -> int:

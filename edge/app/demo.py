@@ -26,6 +26,7 @@ from typing import Any
 from edge.app.app import GardenApp
 from edge.app.clock import SimClock
 from edge.app.config import AppConfig, parse_config
+from edge.app.schedule_runner import MISSED_LOG
 from edge.app.service import build_app
 from edge.errors import UserError
 from edge.perception.model_card import MODELS_DIR
@@ -141,6 +142,22 @@ def _start_time(options: DemoOptions) -> dt.datetime:
     return day0 + dt.timedelta(days=options.start_day, minutes=1)
 
 
+class _GrownBeforeStart(logging.Filter):
+    """Drops the warnings of tasks missed before the demo's start day: the demo grows the
+    garden by the protocol up to it, so those were never the service's to run (the
+    journal still records them as missed)."""
+
+    def __init__(self, start_day: int) -> None:
+        super().__init__()
+        self.start_day = start_day
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.msg != MISSED_LOG or not record.args:
+            return True
+        _, _, day = str(record.args[0]).rpartition("@")  # the task key, "kind@day"
+        return not (day.isdigit() and int(day) < self.start_day)
+
+
 async def run_demo(options: DemoOptions,
                    progress: Callable[[list[HalfRun]], None] | None = None) -> DemoRun:
     """Run both halves to the end of day `options.days`; the stopped runs."""
@@ -156,6 +173,8 @@ async def run_demo(options: DemoOptions,
         shutil.rmtree(config.data_path(config.camera.archive_dir), ignore_errors=True)
     started = time.perf_counter()
     runs: list[HalfRun] = []
+    quiet = _GrownBeforeStart(options.start_day)
+    logging.getLogger("edge.app.schedule_runner").addFilter(quiet)
     try:
         for (name, half, policy), config in zip(HALVES, configs, strict=True):
             clock = SimClock(_start_time(options), 0.0, auto_advance=True)
@@ -190,4 +209,5 @@ async def run_demo(options: DemoOptions,
     finally:
         for run in runs:
             await run.app.stop("demo over")
+        logging.getLogger("edge.app.schedule_runner").removeFilter(quiet)
     return DemoRun(options, runs, time.perf_counter() - started)

@@ -30,7 +30,8 @@ def test_events_are_key_value_lines_not_dicts():
     assert event_level({"type": "error", "source": "camera"}) == logging.ERROR
     assert event_level({"type": "transition", "new": "e-stopped"}) == logging.ERROR
     assert event_level({"type": "servo failed"}) == logging.WARNING
-    assert event_level({"type": "missed"}) == logging.WARNING
+    assert event_level({"type": "prune skipped"}) == logging.WARNING
+    assert event_level({"type": "missed"}) == logging.INFO  # the runner warns in its own line
 
 
 def test_under_systemd_the_command_writes_priority_prefixes():
@@ -42,3 +43,18 @@ def test_under_systemd_the_command_writes_priority_prefixes():
     plain = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            env={"PATH": "/usr/bin:/bin"})
     assert plain.stderr.splitlines()[0].endswith(" ERROR edge.x: bad")
+
+
+def test_the_demo_keeps_quiet_about_the_days_it_grew_before_its_start():
+    from edge.app.demo import _GrownBeforeStart
+    from edge.app.schedule_runner import MISSED_LOG
+
+    quiet = _GrownBeforeStart(start_day=25)
+
+    def missed(key: str) -> logging.LogRecord:
+        return logging.LogRecord("edge.app.schedule_runner", logging.WARNING, __file__, 1,
+                                 MISSED_LOG, (key, "the service was not running"), None)
+
+    assert not quiet.filter(missed("irrigate@0")) and not quiet.filter(missed("estimate@24"))
+    assert quiet.filter(missed("irrigate@25"))  # a task the service should have run
+    assert quiet.filter(record(logging.WARNING, "anything else"))
