@@ -8,6 +8,7 @@ import logging
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from edge.errors import UserError
 from edge.logs import configure as configure_logging
@@ -26,7 +27,27 @@ REGISTRARS: dict[str, tuple[str, ...]] = {
 }
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Help that ends each option's text with its default, where it has a telling one and
+    the text does not say it already."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (not action.option_strings or "default" in text or default is None
+                or default is argparse.SUPPRESS or isinstance(default, bool)
+                or default == []
+                or isinstance(action, argparse._CountAction)):
+            return text
+        shown = default.name if isinstance(default, Path) and default.is_absolute() else default
+        return f"{text} (default {shown})".lstrip() if text else f"default {shown}"
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+
     def error(self, message: str) -> None:  # one line, status 2, as for every bad input
         self.exit(2, f"polyprune: {message}\n")
 

@@ -92,9 +92,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          help="run the firmware clock N times faster than real time (default 1)")
     emulate.add_argument("--link", metavar="PATH",
                          help="also make PATH a symlink to the pty (a stable port name)")
-    emulate.add_argument("--x-length-mm", type=_positive, default=3000.0)
-    emulate.add_argument("--y-length-mm", type=_positive, default=1500.0)
-    emulate.add_argument("--z-length-mm", type=_positive, default=600.0)
+    emulate.add_argument("--x-length-mm", type=_positive, default=3000.0,
+                         help="the emulated gantry's x travel (along the bed), mm")
+    emulate.add_argument("--y-length-mm", type=_positive, default=1500.0,
+                         help="the emulated gantry's y travel (across the bed), mm")
+    emulate.add_argument("--z-length-mm", type=_positive, default=600.0,
+                         help="the emulated gantry's z travel (up and down), mm")
     emulate.add_argument("--firmware-version", default=DEFAULT_VERSION,
                          help=f"what R83 reports (default {DEFAULT_VERSION})")
     emulate.add_argument("--reset-on-open", action="store_true",

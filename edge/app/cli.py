@@ -55,9 +55,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--start-day", type=int, default=1,
                       help="first day the service runs (the garden grows by the protocol "
                            "before it)")
-    demo.add_argument("--tool", choices=("rotary", "shears"), default="rotary")
+    demo.add_argument("--tool", choices=("rotary", "shears"), default="rotary",
+                      help="the pruning tool of the pruned half")
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="report folder")
-    demo.add_argument("--first-prune-day", type=int, default=30)
+    demo.add_argument("--first-prune-day", type=int, default=30,
+                      help="the first day the pruned half prunes")
     demo.add_argument("--prune-every", type=int, default=5, help="days between prune sessions")
     demo.add_argument("--no-servo", action="store_true", help="cut at the planned points")
     demo.add_argument("--seed", type=int, default=1, help="the garden's seed (cycle number)")
@@ -92,11 +94,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         where = p.add_mutually_exclusive_group(required=True)
         where.add_argument("--config", type=Path, help="find the journal from the config")
         where.add_argument("--db", type=Path, help="the journal file")
-        p.add_argument("--table", choices=TABLES, required=name == "export")
-        p.add_argument("--cycle", type=int)
-        p.add_argument("--day", type=int)
+        p.add_argument("--table", choices=TABLES, required=name == "export",
+                       help="the journal table" + (" (default: each table's row count)"
+                                                   if name == "list" else ""))
+        p.add_argument("--cycle", type=int, help="only this cycle (default: all)")
+        p.add_argument("--day", type=int, help="only this cycle day (default: all)")
         if name == "export":
-            p.add_argument("--format", choices=("csv", "json"), default="csv")
+            p.add_argument("--format", choices=("csv", "json"), default="csv",
+                           help="output format")
             p.add_argument("-o", "--output", type=Path, help="file (default: stdout)")
         p.set_defaults(func=_journal)
     fresh = sub.add_parser(

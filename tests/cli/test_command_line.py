@@ -61,3 +61,27 @@ def test_the_training_tools_say_how_to_install_torch(monkeypatch):
         require_torch("train_segmentation")
     assert done.value.code == f"train_segmentation: needs PyTorch, which the `train` extra" \
                               f" installs: {INSTALL}"
+
+
+def test_every_option_has_help_that_says_its_default():
+    import argparse
+
+    from edge.cli import build_parser
+
+    missing = []
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> None:
+        formatter = parser._get_formatter()
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    walk(sub, f"{path} {name}")
+            elif action.option_strings and action.dest not in ("help", "version"):
+                text = formatter._get_help_string(action) if action.help else ""
+                telling = action.default not in (None, False, [], argparse.SUPPRESS) and \
+                    not isinstance(action, argparse._CountAction)
+                if not text or (telling and "default" not in text):
+                    missing.append(f"{path} {action.option_strings[0]}")
+
+    walk(build_parser(), "polyprune")
+    assert missing == []
