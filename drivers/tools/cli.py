@@ -124,6 +124,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             sub.add_argument("--return", dest="return_tool", action="store_true",
                              help="then put the named tool back in its slot")
         sub.set_defaults(func=run_hw_part, hw_part=part)
+    wiring = hw.add_parser("wiring", help="print which part goes to which pin (markdown)",
+                           description="The wiring of the tools, the nozzle and the depth "
+                                       "sensor as the configuration gives it; no hardware "
+                                       "is opened.")
+    wiring.add_argument("--config", type=Path,
+                        help="TOML file with a ToolsConfig ([tools] table; default: the "
+                             "built-in defaults)")
+    wiring.set_defaults(func=run_hw_wiring)
+
+
+def run_hw_wiring(args: argparse.Namespace) -> int:
+    from drivers.tools.wiring import wiring_table_md
+
+    print(wiring_table_md(load_config(args.config, None)))
+    return 0
 
 
 def _common(sub: argparse.ArgumentParser) -> None:
