@@ -136,6 +136,7 @@ class GardenApp:
             self.mqtt = MqttBridge(self.config.mqtt, self.config.garden.id, loop,
                                    self.handle_command)
             self.report.publish_event = self.mqtt.publish_event
+            self.report.publish_image = self.mqtt.publish_image
             self.mqtt.start()
         for key in self.journal.mark_interrupted():
             log.warning("action %s was interrupted by the last stop", key)
@@ -232,6 +233,8 @@ class GardenApp:
             "plant": status.plant,
             "gantry_mm": None if position is None else dict(zip("xyz", position, strict=True)),
             "last_metrics": status.last_metrics,
+            "last_prune": status.last_prune,
+            "last_dose": status.last_dose,
             "last_error": status.last_error,
             "at": now.isoformat(timespec="seconds"),
         }

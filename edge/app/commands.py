@@ -53,16 +53,19 @@ class IrrigateCommand(_Command):
 
 class CorrectCommand(_Command):
     """An operator's correction of a cut waiting after failed servoing (servo_failure =
-    "operator"): cut `plant` at `point_cm` (bed cm), or `skip` it."""
+    "operator"): cut `plant` at `point_cm` (bed cm), at its `planned` point, or `skip` it.
+    Without `plant`: the cut that waits, when one does (a Home Assistant button's fixed
+    payload)."""
 
-    plant: str = Field(min_length=1, max_length=64)
+    plant: str | None = Field(None, min_length=1, max_length=64)
     point_cm: tuple[float, float] | None = None
+    planned: bool = False
     skip: bool = False
 
     @model_validator(mode="after")
     def _one(self) -> CorrectCommand:
-        if (self.point_cm is None) == (not self.skip):
-            raise ValueError("give either point_cm [x, y] or skip: true")
+        if [self.point_cm is not None, self.planned, self.skip].count(True) != 1:
+            raise ValueError("give one of point_cm [x, y], planned: true or skip: true")
         return self
 
 

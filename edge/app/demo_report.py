@@ -26,6 +26,7 @@ import numpy as np
 from drivers.sim.world import GardenWorld
 from edge.app.demo import DemoRun, HalfRun
 from edge.app.journal import Journal
+from edge.app.overlay import CUT_BGR, dashed_circle, draw_garden
 from edge.app.twin import world_of
 from edge.garden.calibration import TABLE_II_1L, TABLE_II_1L_TOTALS, TABLE_II_1R, TABLE_II_1R_TOTALS
 from edge.garden.report import Panel, plot_series
@@ -173,63 +174,13 @@ def table_ii(unpruned: HalfReport, pruned: HalfReport
     return "\n".join(lines), [head, *rows]
 
 
-def _text(image: np.ndarray, text: str, at: tuple[int, int], scale: float = 0.45,
-          colour: tuple[int, int, int] = (255, 255, 255)) -> None:
-    """Text with a dark outline, readable on pale leaves and on dark soil."""
-    cv2.putText(image, text, at, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(image, text, at, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
-
-
-def _dashed_circle(image: np.ndarray, centre: tuple[int, int], radius: int,
-                   colour: tuple[int, int, int]) -> None:
-    for start in range(0, 360, 20):
-        cv2.ellipse(image, centre, (radius, radius), 0, start, start + 10, colour, 1,
-                    cv2.LINE_AA)
-
-
-CUT_BGR = (0, 0, 255)
-
-
 def _overlay(image_path: Path, state: GardenState | None, truth: GardenState | None,
              cuts_cm: list[tuple[float, float]]) -> np.ndarray | None:
-    """The capture with the true disks (dashed, white), the tracked disks (in the type's
-    label colour, with the plant's name) and the day's cut points (red crosses)."""
+    """The capture with the true disks, the tracked disks and the day's cut points."""
     image = cv2.imread(str(image_path))
     if image is None:
         return None
-    reference = state or truth
-    if reference is None:
-        return image
-    bed = reference.placement.bed
-    sx, sy = image.shape[1] / bed.width_cm, image.shape[0] / bed.height_cm
-
-    def px(point_cm: tuple[float, float]) -> tuple[int, int]:
-        return round(point_cm[0] * sx), round(point_cm[1] * sy)
-
-    if truth is not None:
-        for p in truth.plants:
-            disk = truth.disks[p.id]
-            if disk.radius_cm >= 0.5 and truth.stages[p.id].visible:
-                _dashed_circle(image, px(disk.center_cm), max(1, round(disk.radius_cm * sx)),
-                               (255, 255, 255))
-    catalog = plant_catalog()
-    if state is not None:
-        for p in state.plants:
-            disk = state.disks[p.id]
-            if disk.radius_cm < 0.5 or not state.stages[p.id].visible:
-                continue
-            r, g, b = catalog.get(p.type).label_rgb
-            centre = px(disk.center_cm)
-            cv2.circle(image, centre, max(1, round(disk.radius_cm * sx)), (b, g, r), 2,
-                       cv2.LINE_AA)
-            cv2.circle(image, centre, 3, (255, 255, 255), -1)
-            _text(image, p.id, (centre[0] + 5, centre[1] - 5))
-    for point in cuts_cm:
-        x, y = px(point)
-        for colour, width in (((0, 0, 0), 4), (CUT_BGR, 2)):
-            cv2.line(image, (x - 7, y - 7), (x + 7, y + 7), colour, width, cv2.LINE_AA)
-            cv2.line(image, (x - 7, y + 7), (x + 7, y - 7), colour, width, cv2.LINE_AA)
-    return image
+    return draw_garden(image, state, truth, cuts_cm)
 
 
 def _label(image: np.ndarray, text: str) -> np.ndarray:
@@ -247,7 +198,7 @@ def _key(width: int, types: list[str]) -> np.ndarray:
     cv2.circle(key, (16, 16), 9, (80, 80, 80), 2, cv2.LINE_AA)
     cv2.putText(key, "tracked disk (type colour)", (32, 21), font, 0.45, black, 1, cv2.LINE_AA)
     key[6:28, 250:274] = (90, 90, 90)
-    _dashed_circle(key, (262, 16), 9, (255, 255, 255))
+    dashed_circle(key, (262, 16), 9, (255, 255, 255))
     cv2.putText(key, "true disk", (280, 21), font, 0.45, black, 1, cv2.LINE_AA)
     cv2.line(key, (380, 9), (394, 23), CUT_BGR, 2, cv2.LINE_AA)
     cv2.line(key, (380, 23), (394, 9), CUT_BGR, 2, cv2.LINE_AA)

@@ -44,6 +44,7 @@ from paho.mqtt.subscribeoptions import SubscribeOptions
 
 from edge.app.config import MqttConfig
 from edge.app.machine import COMMANDS
+from edge.garden.types import plant_catalog
 
 log = logging.getLogger(__name__)
 VERSION = "0.1.0"
@@ -65,10 +66,12 @@ class MqttBridge:
         self.availability_topic = f"{self.base}/availability"
         self.state_topic = f"{self.base}/state"
         self.event_topic = f"{self.base}/event"
+        self.image_topic = f"{self.base}/image/overhead"
         self.loop = loop
         self.on_command = on_command
         self.client_id = config.client_id or f"polyprune-{garden_id}"
         self._state: dict[str, Any] | None = None
+        self._image: bytes | None = None
         self._pending: collections.deque[tuple[str, str]] = collections.deque(maxlen=max_pending)
         self._lock = threading.Lock()
         self.connected = threading.Event()
@@ -130,6 +133,14 @@ class MqttBridge:
         """One event (qos 1); kept while disconnected and sent on reconnect."""
         self._send(self.event_topic, _dump(event))
 
+    def publish_image(self, jpeg: bytes) -> None:
+        """The latest overhead image with the tracked disks (JPEG, retained; the last one
+        is kept and sent on reconnect)."""
+        with self._lock:
+            self._image = jpeg
+            if self.connected.is_set():
+                self._publish(self.image_topic, jpeg, retain=True)
+
     def reply(self, name: str, doc: dict[str, Any]) -> None:
         """A command reply on `base/cmd/<name>/result`."""
         self._send(f"{self.base}/cmd/{name}/result", _dump(doc))
@@ -146,7 +157,7 @@ class MqttBridge:
                 log.warning("MQTT: %d messages waiting; the oldest is dropped", len(self._pending))
             self._pending.append((topic, payload))
 
-    def _publish(self, topic: str, payload: str, retain: bool = False) -> MQTTErrorCode:
+    def _publish(self, topic: str, payload: str | bytes, retain: bool = False) -> MQTTErrorCode:
         """Publish (qos 1) unless the packet is over the broker's limit (or MQTT's for the
         topic): then it is logged and dropped, the connection kept."""
         size = _packet_bytes(topic, payload)
@@ -161,8 +172,9 @@ class MqttBridge:
     # -- discovery -------------------------------------------------------------------------
 
     def discovery(self) -> tuple[str, dict[str, Any]]:
-        """The Home Assistant device-discovery topic and document."""
+        """The Home Assistant device-discovery topic and document (abbreviated keys)."""
         node = f"polyprune_{self.garden_id}".replace("-", "_")
+        metrics = "value_json.last_metrics"
         cmps: dict[str, Any] = {
             "state": {"p": "sensor", "name": "State", "val_tpl": "{{ value_json.state }}"},
             "cycle_day": {"p": "sensor", "name": "Cycle day", "unit_of_meas": "d",
@@ -171,15 +183,58 @@ class MqttBridge:
                        "val_tpl": "{{ value_json.action or 'none' }}"},
             "last_error": {"p": "sensor", "name": "Last error",
                            "val_tpl": "{{ value_json.last_error or '' }}"},
+            "coverage": {"p": "sensor", "name": "Coverage", "unit_of_meas": "%",
+                         "stat_cla": "measurement",
+                         "val_tpl": f"{{{{ ({metrics}.coverage * 100) | round(1)"
+                                    f" if {metrics} else None }}}}"},
+            "diversity": {"p": "sensor", "name": "Diversity", "stat_cla": "measurement",
+                          "val_tpl": f"{{{{ {metrics}.diversity | round(3)"
+                                     f" if {metrics} else None }}}}"},
+            "estimate_day": {"p": "sensor", "name": "Estimated day", "unit_of_meas": "d",
+                             "val_tpl": f"{{{{ {metrics}.day if {metrics} else None }}}}"},
+            "e_stopped": {"p": "binary_sensor", "name": "E-stopped", "dev_cla": "safety",
+                          "val_tpl": "{{ 'ON' if value_json.state == 'e-stopped' else 'OFF' }}"},
+            "not_commissioned": {
+                "p": "binary_sensor", "name": "Not commissioned", "dev_cla": "problem",
+                "val_tpl": "{{ 'ON' if value_json.state == 'not-commissioned' else 'OFF' }}"},
+            "operator_needed": {
+                "p": "binary_sensor", "name": "Operator needed", "dev_cla": "problem",
+                "val_tpl": "{{ 'ON' if value_json.operator_needed or value_json.action =="
+                           " 'waiting for an operator' else 'OFF' }}"},
+            "last_prune": {"p": "sensor", "name": "Last prune", "dev_cla": "timestamp",
+                           "val_tpl": "{{ value_json.last_prune.at if value_json.last_prune"
+                                      " else None }}",
+                           "json_attr_t": self.state_topic,
+                           "json_attr_tpl": "{{ (value_json.last_prune or {}) | tojson }}"},
+            "last_dose": {"p": "sensor", "name": "Last dose", "dev_cla": "timestamp",
+                          "val_tpl": "{{ value_json.last_dose.at if value_json.last_dose"
+                                     " else None }}",
+                          "json_attr_t": self.state_topic,
+                          "json_attr_tpl": "{{ (value_json.last_dose or {}) | tojson }}"},
         }
-        for key in cmps.values():
-            key["stat_t"] = self.state_topic
+        for name in plant_catalog().names:
+            cmps[f"share_{name}"] = {
+                "p": "sensor", "name": f"Share {name.replace('_', ' ')}",
+                "stat_cla": "measurement",
+                "val_tpl": f"{{{{ ({metrics}.normalised['{name}'] | default(0)) | round(3)"
+                           f" if {metrics} and {metrics}.normalised else None }}}}"}
+        for comp in cmps.values():
+            comp["stat_t"] = self.state_topic
+        cmps["overhead"] = {"p": "image", "name": "Overhead image",
+                            "image_topic": self.image_topic, "content_type": "image/jpeg"}
         for name in COMMANDS:
             if name == "tool":  # takes an argument: not a button
                 continue
             cmps[f"cmd_{name}"] = {"p": "button", "name": name.capitalize(),
                                    "cmd_t": f"{self.base}/cmd/{name}",
                                    "pl_prs": "{}" if name in ("prune", "irrigate") else ""}
+        # the operator's answers to a cut that waits after failed servoing (cmd/correct)
+        for key, label, payload in (("skip", "Skip the waiting cut", '{"skip": true}'),
+                                    ("planned", "Cut the waiting cut as planned",
+                                     '{"planned": true}')):
+            cmps[f"cmd_correct_{key}"] = {"p": "button", "name": label,
+                                          "cmd_t": f"{self.base}/cmd/correct",
+                                          "pl_prs": payload}
         for name, comp in cmps.items():
             comp["uniq_id"] = f"{node}_{name}"
         doc = {
@@ -219,6 +274,8 @@ class MqttBridge:
             self._pending.clear()
             if self._state is not None:
                 self._publish(self.state_topic, _dump(self._state), retain=True)
+            if self._image is not None:
+                self._publish(self.image_topic, self._image, retain=True)
             self._publish(self.availability_topic, "online", retain=True)
             for topic, payload in pending:
                 self._publish(topic, payload)
@@ -263,9 +320,10 @@ def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
-def _packet_bytes(topic: str, payload: str) -> int:
+def _packet_bytes(topic: str, payload: str | bytes) -> int:
     """The size of a qos 1 PUBLISH of `payload` on `topic` (MQTT 5, no properties)."""
-    remaining = 2 + len(topic.encode()) + 2 + 1 + len(payload.encode())
+    body = payload if isinstance(payload, bytes) else payload.encode()
+    remaining = 2 + len(topic.encode()) + 2 + 1 + len(body)
     length_bytes = 1 if remaining < 128 else 2 if remaining < 16_384 else \
         3 if remaining < 2_097_152 else 4
     return 1 + length_bytes + remaining

@@ -19,6 +19,7 @@ class OperatorDesk:
     def __init__(self, garden: GardenContext) -> None:
         self.garden = garden
         self._corrections: dict[str, asyncio.Future[tuple[float, float] | None]] = {}
+        self._planned: dict[str, tuple[float, float]] = {}
 
     def waiting(self) -> list[str]:
         """The plants whose cut waits for a correction now, sorted."""
@@ -33,13 +34,14 @@ class OperatorDesk:
         future: asyncio.Future[tuple[float, float] | None] = \
             asyncio.get_running_loop().create_future()
         self._corrections[cut.plant] = future
+        self._planned[cut.plant] = (float(cut.point_cm[0]), float(cut.point_cm[1]))
         garden.report.set_action("waiting for an operator", cut.plant)
         garden.report.event(
             "operator needed", day=day, plant=cut.plant, reason=reason,
             planned_point_cm=list(cut.point_cm), center_cm=list(cut.center_cm),
             timeout_s=timeout_s,
-            answer=f"cmd/correct {{\"plant\": \"{cut.plant}\", \"point_cm\": [x, y]}}"
-                   " or {\"skip\": true}")
+            answer=f"cmd/correct {{\"plant\": \"{cut.plant}\", \"point_cm\": [x, y]}},"
+                   " {\"planned\": true} or {\"skip\": true}")
         # the timeout runs on the garden's clock (wall or simulated), like the schedule
         deadline = asyncio.ensure_future(garden.clock.sleep_until(
             garden.clock.now() + dt.timedelta(seconds=timeout_s)))
@@ -53,18 +55,29 @@ class OperatorDesk:
         finally:
             deadline.cancel()
             self._corrections.pop(cut.plant, None)
+            self._planned.pop(cut.plant, None)
             if not future.done():
                 future.cancel()
 
     def correct(self, command: CorrectCommand) -> dict[str, Any]:
         """An operator's answer to a waiting cut; the reply document."""
         name, cid = "correct", command.id
-        waiting = self._corrections.get(command.plant)
+        plant = command.plant
+        if plant is None:
+            waiting_now = self.waiting()
+            if len(waiting_now) != 1:
+                return reply(name, "refused", cid,
+                             "name the plant: " + (f"cuts of {waiting_now} wait" if waiting_now
+                                                   else "no cut waits for a correction"))
+            plant = waiting_now[0]
+        waiting = self._corrections.get(plant)
         if waiting is None or waiting.done():
-            return reply(name, "refused", cid, f"no cut of {command.plant!r} waits for a "
+            return reply(name, "refused", cid, f"no cut of {plant!r} waits for a "
                                                f"correction (waiting: {self.waiting() or 'none'})")
         point = None
-        if command.point_cm is not None:
+        if command.planned:
+            point = self._planned[plant]
+        elif command.point_cm is not None:
             bed = self.garden.placement.bed
             x, y = command.point_cm
             if not bed.contains(x, y):
@@ -73,5 +86,5 @@ class OperatorDesk:
             point = (float(x), float(y))
         waiting.set_result(point)
         return reply(name, "done", cid, detail={
-            "plant": command.plant, "point_cm": list(point) if point else None,
+            "plant": plant, "point_cm": list(point) if point else None,
             "skip": point is None})

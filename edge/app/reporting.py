@@ -23,6 +23,8 @@ class Status:
     plant: str | None = None
     last_error: str | None = None
     last_metrics: dict[str, Any] | None = None
+    last_prune: dict[str, Any] | None = None
+    last_dose: dict[str, Any] | None = None
 
 
 class Reporter:
@@ -39,6 +41,8 @@ class Reporter:
         self.journal = journal
         self.publish_state = publish_state
         self.publish_event: Callable[[dict[str, Any]], None] | None = None
+        # the latest overhead image with the tracked disks, JPEG (MQTT's image entity)
+        self.publish_image: Callable[[bytes], None] | None = None
         self.status = Status()
         self._listeners: list[Callable[[dict[str, Any]], None]] = []
 
@@ -47,6 +51,14 @@ class Reporter:
         doc = {"type": event_type, "cycle": self.cycle, "at": self.clock.now().isoformat(),
                **fields}
         log.log(event_level(doc), "%s", event_line(doc))
+        if event_type in ("pruned", "irrigated"):  # the last of each, for the state topic
+            last = {"at": doc["at"], "day": fields.get("day"), "plant": fields.get("plant"),
+                    **({"tool": fields.get("tool")} if event_type == "pruned"
+                       else {"dose_ml": fields.get("dose_ml")})}
+            if event_type == "pruned":
+                self.status.last_prune = last
+            else:
+                self.status.last_dose = last
         if self.publish_event is not None:
             self.publish_event(doc)
         for listener in tuple(self._listeners):

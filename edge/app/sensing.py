@@ -9,10 +9,14 @@ import logging
 from pathlib import Path
 from typing import Any
 
+import cv2
+import numpy as np
+
 from drivers.camera import CameraError, CameraSource, Capture
 from edge.app.context import GardenContext
 from edge.app.estimator import EstimationError, StateEstimator
 from edge.app.machine import AppState
+from edge.app.overlay import draw_garden
 from edge.app.planner import Sensing
 from edge.garden.state import GardenState
 from edge.perception.rectify import rectify
@@ -120,13 +124,18 @@ class SensingJob:
         metrics = {"coverage": round(float(estimate.metrics.coverage), 4),
                    "diversity": round(float(estimate.metrics.diversity), 4)}
         normalised = {t: round(float(v), 4) for t, v in estimate.metrics.normalised.items()}
-        report.status.last_metrics = {"day": day, **metrics}
+        report.status.last_metrics = {"day": day, **metrics, "normalised": normalised}
         if estimate.labels is not None:
             bed = garden.placement.bed
             h, w = capture.image_bgr.shape[:2]
             self.sensing = Sensing(day, capture.image_bgr, estimate.labels,
                                    (w / bed.width_cm, h / bed.height_cm))
         report.event("state estimated", day=day, **metrics, normalised=normalised)
+        if report.publish_image is not None:
+            jpeg = await garden.worker.run("overlay", overlay_jpeg, capture.image_bgr,
+                                           estimate.state)
+            if jpeg is not None:
+                report.publish_image(jpeg)
         return estimate.state
 
     async def state_of(self, day: int) -> GardenState | None:
@@ -148,3 +157,19 @@ class SensingJob:
             return f"cannot restore the state of day {found[0]}: {exc}"
         log.info("tracking continues from the journaled state of day %d", found[0])
         return None
+
+
+OVERLAY_MAX_WIDTH_PX = 960
+"""The overhead image entity's width at most (a full-resolution JPEG can pass the broker's
+packet limit)."""
+
+
+def overlay_jpeg(image_bgr: np.ndarray, state: GardenState) -> bytes | None:
+    """The capture with the tracked disks, at most OVERLAY_MAX_WIDTH_PX wide, as JPEG."""
+    image = draw_garden(image_bgr, state)
+    h, w = image.shape[:2]
+    if w > OVERLAY_MAX_WIDTH_PX:
+        size = (OVERLAY_MAX_WIDTH_PX, max(1, round(h * OVERLAY_MAX_WIDTH_PX / w)))
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    return data.tobytes() if ok else None

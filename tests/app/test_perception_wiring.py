@@ -7,6 +7,7 @@ import json
 
 from edge.app.machine import AppState
 from edge.app.twin import world_of
+from edge.garden.types import plant_catalog
 from tests.app.conftest import Probe, local
 from tests.app.test_app_mqtt import result
 
@@ -39,6 +40,13 @@ async def test_baseline_prune_points_come_from_the_image(make_app, probe: Probe)
     center, point = plan["center_cm"], plan["point_cm"]
     assert 0 < ((point[0] - center[0]) ** 2 + (point[1] - center[1]) ** 2) ** 0.5 \
         < plan["radius_cm"]
+    # Home Assistant's image entity: the capture with the tracked disks, as a JPEG
+    image = await probe.wait_for("/image/overhead")
+    assert image.payload[:2] == b"\xff\xd8" and len(image.payload) > 1000
+    state = await probe.wait_for("/state", lambda m: m.json()["last_prune"] is not None)
+    assert state.json()["last_prune"]["plant"] == "borage_1"
+    shares = state.json()["last_metrics"]["normalised"]
+    assert shares and set(shares) <= set(plant_catalog().names)  # the placement's types
 
 
 async def test_visual_servoing_before_the_cut_on_the_twin(make_app, probe: Probe) -> None:
@@ -212,3 +220,25 @@ async def test_servoing_that_would_leave_the_bed_is_a_failed_servoing(make_app, 
     assert "step refused" in failed.json()["reason"] and "outside bed half" in \
         failed.json()["reason"]
     assert world_of(app.machinery).cuts == []
+
+
+async def test_a_home_assistant_button_answers_the_cut_that_waits(make_app, probe: Probe,
+                                                                  tmp_path) -> None:
+    """`{"planned": true}` without a plant (a button's fixed payload) cuts the one cut that
+    waits at its planned point."""
+    app = await _app_that_cannot_servo(make_app, probe, tmp_path / "nothing",
+                                       servo_failure="operator", operator_timeout_s=60.0)
+    probe.command("correct", '{"planned": true}')
+    early = await probe.wait_for("cmd/correct/result", lambda m: True)
+    assert early.json()["status"] == "refused" and "no cut waits" in early.json()["reason"]
+    mark = probe.mark()
+    probe.command("prune", json.dumps({"plant": "kale_1", "rate": 0.2}))
+    needed = await probe.wait_for("/event", lambda m: m.json()["type"] == "operator needed",
+                                  timeout_s=30)
+    probe.command("correct", '{"planned": true}')
+    done = await probe.wait_for("cmd/correct/result", lambda m: m.json()["status"] == "done",
+                                after=mark)
+    assert done.json()["detail"]["plant"] == "kale_1"
+    await probe.wait_for("cmd/prune/result", result("prune", "done"), timeout_s=60)
+    record = json.loads(app.journal.rows("prunes")[0]["record"])
+    assert record["point_cm"] == needed.json()["planned_point_cm"]

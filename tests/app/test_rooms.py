@@ -214,7 +214,8 @@ async def test_sensing_archives_journals_and_reuses_the_hours_capture(garden: Ga
     assert images[0]["status"] == "ok" and Path(images[0]["path"]).is_file()
     assert garden.journal.latest_state(1)[0] == 3
     assert job.sensing is not None and job.sensing.day == 3
-    assert garden.report.status.last_metrics == {"day": 3, "coverage": 0.5, "diversity": 0.9}
+    assert garden.report.status.last_metrics == {"day": 3, "coverage": 0.5, "diversity": 0.9,
+                                                 "normalised": {}}
     camera.image = None
     assert await job.capture(4) is None
     assert garden.journal.rows("images")[-1]["status"] == "refused"
