@@ -159,17 +159,23 @@ class SensingJob:
         return None
 
 
-OVERLAY_MAX_WIDTH_PX = 960
-"""The overhead image entity's width at most (a full-resolution JPEG can pass the broker's
-packet limit)."""
+OVERLAY_MAX_BYTES = 60_000
+"""The overhead image entity's JPEG at most: under the shipped broker's 64 KiB packets."""
+_OVERLAY_STEPS = ((960, 80), (720, 70), (540, 60), (400, 50), (280, 40))
 
 
 def overlay_jpeg(image_bgr: np.ndarray, state: GardenState) -> bytes | None:
-    """The capture with the tracked disks, at most OVERLAY_MAX_WIDTH_PX wide, as JPEG."""
-    image = draw_garden(image_bgr, state)
-    h, w = image.shape[:2]
-    if w > OVERLAY_MAX_WIDTH_PX:
-        size = (OVERLAY_MAX_WIDTH_PX, max(1, round(h * OVERLAY_MAX_WIDTH_PX / w)))
-        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
-    return data.tobytes() if ok else None
+    """The capture with the tracked disks as a JPEG of at most OVERLAY_MAX_BYTES: the
+    widest and best of a few sizes (960 px at quality 80 down to 280 px at 40) that fits;
+    None when even the smallest does not."""
+    drawn = draw_garden(image_bgr, state)
+    h, w = drawn.shape[:2]
+    for width, quality in _OVERLAY_STEPS:
+        image = drawn
+        if w > width:
+            image = cv2.resize(drawn, (width, max(1, round(h * width / w))),
+                               interpolation=cv2.INTER_AREA)
+        ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if ok and data.size <= OVERLAY_MAX_BYTES:
+            return data.tobytes()
+    return None

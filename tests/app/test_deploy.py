@@ -143,6 +143,8 @@ def test_mosquitto_acl_lets_only_the_operator_command(tmp_path: Path) -> None:
         service.client.publish("polyprune/bed1/cmd/estop", b"", qos=1).wait_for_publish(5)
         operator.client.publish("polyprune/bed1/cmd/pause", b"", qos=1).wait_for_publish(5)
         service.client.publish("polyprune/bed1/state", b"{}", qos=1).wait_for_publish(5)
+        service.client.publish("polyprune/bed1/image/overhead", b"\xff\xd8", qos=1
+                               ).wait_for_publish(5)
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and ("polyprune/bed1/state" not in operator.received
                                                or not service.received):
@@ -150,6 +152,7 @@ def test_mosquitto_acl_lets_only_the_operator_command(tmp_path: Path) -> None:
         time.sleep(0.2)
         assert service.received == ["polyprune/bed1/cmd/pause"]
         assert "polyprune/bed1/state" in operator.received
+        assert "polyprune/bed1/image/overhead" in operator.received  # the image entity
         assert "polyprune/bed1/cmd/prune" not in operator.received
         assert "polyprune/bed1/cmd/estop" not in operator.received
         # a 100 kB command never reaches the service: the broker drops the client that sent it

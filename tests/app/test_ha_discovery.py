@@ -74,3 +74,22 @@ def test_the_entities_a_grower_looks_for():
     assert cmps["overhead"]["image_topic"] == bridge.image_topic
     assert cmps["cmd_correct_skip"]["pl_prs"] == '{"skip": true}'
     assert cmps["e_stopped"]["p"] == "binary_sensor"
+
+
+def test_the_overhead_image_fits_the_shipped_brokers_packets():
+    import numpy as np
+
+    from drivers.sim import GardenAppearance, render_overhead
+    from edge.app.sensing import OVERLAY_MAX_BYTES, overlay_jpeg
+    from edge.garden.sim import GardenSimulator
+    from edge.garden.state import load_placement
+    from edge.garden.types import load_parameter_set
+
+    sim = GardenSimulator(load_placement("paper-20"), load_parameter_set("calibrated"), 1)
+    sim.run(45)
+    frame = render_overhead(sim.state(), GardenAppearance(1), px_per_cm=11.6)
+    jpeg = overlay_jpeg(frame.image_bgr, sim.state())
+    assert jpeg is not None and jpeg[:2] == b"\xff\xd8" and len(jpeg) <= OVERLAY_MAX_BYTES
+    noise = np.random.default_rng(0).integers(0, 255, (2000, 2000, 3), dtype=np.uint8)
+    small = overlay_jpeg(noise, sim.state())  # the hardest image to compress: smaller steps
+    assert small is None or len(small) <= OVERLAY_MAX_BYTES
