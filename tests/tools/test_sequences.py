@@ -214,7 +214,11 @@ async def test_cancelling_the_task_mid_cut_turns_the_motor_off(rig: Rig) -> None
     with pytest.raises(asyncio.CancelledError):
         await task
     assert rig.emulator.pins.value(MOTOR) == 0
-    assert rig.pin_values(MOTOR)[-2:] == [(1, "command"), (0, "command")]
+    writes = rig.pin_values(MOTOR)
+    on = max(i for i, w in enumerate(writes) if w == (1, "command"))
+    # after the last switch-on only switch-offs: the cancel's and, when the safe-state
+    # write of the stop came after it, that one too (how many depends on timing)
+    assert writes[on + 1:] and set(writes[on + 1:]) == {(0, "command")}
     assert not tools.rotary.running
 
 
