@@ -166,17 +166,21 @@ class Localiser:
             out.append((log - local) * 64.0)
         return out[0] if len(out) == 1 else cv2.merge(out)
 
-    def _template(self, onboard_bgr: np.ndarray, keep_fraction: float | None = None
-                  ) -> np.ndarray:
-        k0 = self.camera.cm_per_px_at(0.0)
-        gray = self._features(onboard_bgr, 3.0 / k0)
+    def _aligned(self, onboard_bgr: np.ndarray) -> np.ndarray:
+        """The on-board image's features, turned to the bed's axes."""
+        gray = self._features(onboard_bgr, 3.0 / self.camera.cm_per_px_at(0.0))
         h, w = gray.shape[:2]
         if self.camera.rotation_deg:
             m = cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), -self.camera.rotation_deg, 1)
             gray = cv2.warpAffine(gray, m, (w, h), flags=cv2.INTER_LINEAR)
-        k = keep_fraction or self.config.keep_fraction
-        kh, kw = round(h * k / 2), round(w * k / 2)
-        return gray[h // 2 - kh: h // 2 + kh, w // 2 - kw: w // 2 + kw]
+        return gray
+
+    @staticmethod
+    def _centre(aligned: np.ndarray, keep_fraction: float) -> np.ndarray:
+        """The central `keep_fraction` of the aligned features (a view)."""
+        h, w = aligned.shape[:2]
+        kh, kw = round(h * keep_fraction / 2), round(w * keep_fraction / 2)
+        return aligned[h // 2 - kh: h // 2 + kh, w // 2 - kw: w // 2 + kw]
 
     def _search(self, template: np.ndarray, expected_cm: tuple[float, float], z_cm: float,
                 factor: float, window_cm: tuple[float, float]) -> tuple[float, tuple[float, float]]:
@@ -211,7 +215,8 @@ class Localiser:
         if onboard_bgr is None or onboard_bgr.ndim != 3 or onboard_bgr.size == 0:
             raise LocalisationFailed("the on-board image is empty or not a colour image")
         cfg = self.config
-        template = self._template(onboard_bgr)
+        aligned = self._aligned(onboard_bgr)  # once: the fine search crops the same features
+        template = self._centre(aligned, cfg.keep_fraction)
         spread = template.reshape(-1, 1 if template.ndim == 2 else template.shape[2]).std(0)
         if float(spread.max()) < (2.0 if cfg.feature == "gray" else 0.5):
             raise LocalisationFailed("the on-board image is featureless (covered or dark)")
@@ -222,7 +227,7 @@ class Localiser:
         near = cfg.heights_cm[max(0, i - 1): i + 2]
         step_cm = 2.0 / (self.px_per_cm[0] * cfg.coarse_factor)
         fine_template = (template if cfg.fine_keep_fraction is None
-                         else self._template(onboard_bgr, cfg.fine_keep_fraction))
+                         else self._centre(aligned, cfg.fine_keep_fraction))
         fine = [(*self._search(fine_template, centre, z, cfg.fine_factor, (step_cm, step_cm)),
                  z) for z in near]
         f_score, f_centre, f_z = max(fine, key=lambda t: t[0])
