@@ -366,11 +366,14 @@ class PruneSession:
         head: list[tuple[float, float]] = []
         onboard = self.onboard
 
+        bed = garden.placement.bed
+
         async def move(point_cm: tuple[float, float]) -> None:
-            try:
-                await garden.machinery.travel_over(point_cm, half=half)
-            except ValueError as exc:  # the bed's limits: outside the half
-                raise StepRefused(str(exc)) from None
+            if not bed.contains(*point_cm):  # the servoing may not lead off the bed half
+                raise StepRefused(f"point ({point_cm[0]:.1f}, {point_cm[1]:.1f}) cm is"
+                                  f" outside the bed half (0-{bed.width_cm:g} x"
+                                  f" 0-{bed.height_cm:g} cm)")
+            await garden.machinery.travel_over(point_cm, half=half)
             head[:] = [point_cm]
 
         async def look() -> Any:

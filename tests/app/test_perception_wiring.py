@@ -217,7 +217,7 @@ async def test_servoing_that_would_leave_the_bed_is_a_failed_servoing(make_app, 
                                 ("done", "failed"), timeout_s=60)
     assert done.json()["status"] == "done" and done.json()["detail"]["not_cut"] == ["kale_1"]
     failed = await probe.wait_for("/event", lambda m: m.json()["type"] == "servo failed")
-    assert "step refused" in failed.json()["reason"] and "outside bed half" in \
+    assert "step refused" in failed.json()["reason"] and "outside the bed half" in \
         failed.json()["reason"]
     assert world_of(app.machinery).cuts == []
 
