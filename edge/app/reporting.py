@@ -50,7 +50,9 @@ class Reporter:
         """One event: logged, published, given to every listener."""
         doc = {"type": event_type, "cycle": self.cycle, "at": self.clock.now().isoformat(),
                **fields}
-        log.log(event_level(doc), "%s", event_line(doc))
+        level = event_level(doc)
+        if log.isEnabledFor(level):  # the line is built only when it is written
+            log.log(level, "%s", event_line(doc))
         if event_type in ("pruned", "irrigated"):  # the last of each, for the state topic
             last = {"at": doc["at"], "day": fields.get("day"), "plant": fields.get("plant"),
                     **({"tool": fields.get("tool")} if event_type == "pruned"
