@@ -26,7 +26,6 @@ from typing import Any
 from edge.app.app import GardenApp
 from edge.app.clock import SimClock
 from edge.app.config import AppConfig, parse_config
-from edge.app.schedule_runner import MISSED_LOG
 from edge.app.service import build_app
 from edge.errors import UserError
 from edge.perception.model_card import MODELS_DIR
@@ -142,20 +141,16 @@ def _start_time(options: DemoOptions) -> dt.datetime:
     return day0 + dt.timedelta(days=options.start_day, minutes=1)
 
 
-class _GrownBeforeStart(logging.Filter):
-    """Drops the warnings of tasks missed before the demo's start day: the demo grows the
-    garden by the protocol up to it, so those were never the service's to run (the
-    journal still records them as missed)."""
-
-    def __init__(self, start_day: int) -> None:
-        super().__init__()
-        self.start_day = start_day
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if record.msg != MISSED_LOG or not record.args:
-            return True
-        _, _, day = str(record.args[0]).rpartition("@")  # the task key, "kind@day"
-        return not (day.isdigit() and int(day) < self.start_day)
+def _grown_by_protocol(app: GardenApp, start_day: int) -> None:
+    """Journal the tasks due before the demo's start day as skipped: the demo grows the
+    garden by the protocol up to that day, so they were never the service's to run (else
+    its start records them as missed)."""
+    schedule, journal = app.schedule, app.journal
+    first = schedule.local(0, dt.time(0, 0)) - dt.timedelta(seconds=1)
+    for task in schedule.between(first, app.clock.now()):
+        if task.day < start_day and journal.task_status(app.cycle, task.key) is None:
+            journal.set_task(app.cycle, task.key, task.day, task.kind, task.at, "skipped",
+                             "grown by the protocol before the demo's start day")
 
 
 async def run_demo(options: DemoOptions,
@@ -173,8 +168,6 @@ async def run_demo(options: DemoOptions,
         shutil.rmtree(config.data_path(config.camera.archive_dir), ignore_errors=True)
     started = time.perf_counter()
     runs: list[HalfRun] = []
-    quiet = _GrownBeforeStart(options.start_day)
-    logging.getLogger("edge.app.schedule_runner").addFilter(quiet)
     try:
         for (name, half, policy), config in zip(HALVES, configs, strict=True):
             clock = SimClock(_start_time(options), 0.0, auto_advance=True)
@@ -183,6 +176,7 @@ async def run_demo(options: DemoOptions,
             app.add_event_listener(run.record)
             runs.append(run)
         for run in runs:
+            _grown_by_protocol(run.app, options.start_day)
             await run.app.start()
         end = dt.datetime.combine(CYCLE_START, dt.time(0, 0), tzinfo=dt.UTC) + \
             dt.timedelta(days=options.days + 1)
@@ -209,5 +203,4 @@ async def run_demo(options: DemoOptions,
     finally:
         for run in runs:
             await run.app.stop("demo over")
-        logging.getLogger("edge.app.schedule_runner").removeFilter(quiet)
     return DemoRun(options, runs, time.perf_counter() - started)

@@ -38,10 +38,6 @@ class Runs(GardenContext, Protocol):
     async def prune_session(self, day: int) -> dict[str, Any]: ...
 
 
-MISSED_LOG = "task %s missed: %s"
-"""The log message of a missed task (its key, the reason)."""
-
-
 class ScheduleRunner:
     """Runs the garden's timetable (edge.app.schedule) for its service."""
 
@@ -62,7 +58,7 @@ class ScheduleRunner:
     def missed(self, task: Occurrence, reason: str) -> None:
         """Record `task` as missed, with the reason."""
         garden = self.garden
-        log.warning(MISSED_LOG, task.key, reason)
+        log.warning("task %s missed: %s", task.key, reason)
         garden.journal_thread.soon(garden.journal_thread.journal.set_task, garden.cycle,
                                    task.key, task.day, task.kind, task.at, "missed", reason)
         garden.report.event("missed", task=task.key, day=task.day, kind=task.kind,

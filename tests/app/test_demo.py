@@ -97,6 +97,12 @@ def test_the_journal_holds_every_action(short_cycle: DemoRun) -> None:
             else:
                 assert prunes == []
             assert {r["day"] for r in journal.rows("doses")} == set(DAYS)
+            # the days grown by the protocol before the start are not the service's misses
+            tasks = journal.rows("tasks")
+            before = [t for t in tasks if t["day"] < min(DAYS)]
+            assert before and {t["status"] for t in before} == {"skipped"}
+            assert "grown by the protocol" in before[0]["reason"]
+            assert not [t for t in tasks if t["status"] == "missed"]
 
 
 def test_the_report(short_cycle: DemoRun) -> None:

@@ -43,18 +43,3 @@ def test_under_systemd_the_command_writes_priority_prefixes():
     plain = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            env={"PATH": "/usr/bin:/bin"})
     assert plain.stderr.splitlines()[0].endswith(" ERROR edge.x: bad")
-
-
-def test_the_demo_keeps_quiet_about_the_days_it_grew_before_its_start():
-    from edge.app.demo import _GrownBeforeStart
-    from edge.app.schedule_runner import MISSED_LOG
-
-    quiet = _GrownBeforeStart(start_day=25)
-
-    def missed(key: str) -> logging.LogRecord:
-        return logging.LogRecord("edge.app.schedule_runner", logging.WARNING, __file__, 1,
-                                 MISSED_LOG, (key, "the service was not running"), None)
-
-    assert not quiet.filter(missed("irrigate@0")) and not quiet.filter(missed("estimate@24"))
-    assert quiet.filter(missed("irrigate@25"))  # a task the service should have run
-    assert quiet.filter(record(logging.WARNING, "anything else"))
