@@ -100,8 +100,13 @@ class DepthSensor:
             )
         return cm
 
+    async def read_raw(self) -> tuple[float, tuple[int, ...]]:
+        """`config.samples` raw readings (0-1023) and their median, with no conversion
+        (commissioning measures the curve itself with them)."""
+        samples = tuple([await self.analog.read_raw() for _ in range(self.config.samples)])
+        return float(statistics.median(samples)), samples
+
     async def measure(self) -> DepthReading:
         """`config.samples` readings, their median converted to cm."""
-        samples = tuple([await self.analog.read_raw() for _ in range(self.config.samples)])
-        raw = float(statistics.median(samples))
+        raw, samples = await self.read_raw()
         return DepthReading(self.convert(raw), raw, samples)

@@ -3,6 +3,7 @@
     polyprune run --config FILE [--sim-start ISO (--sim-rate R | --sim-auto)]
     polyprune demo [--days 60] [--tool rotary|shears] [--out DIR]   the twin, both halves
     polyprune check-config FILE                  exit 0 when valid, else the errors, exit 2
+    polyprune commission FILE [--step S ...]     measure and write what a first start needs
     polyprune journal list (--config FILE | --db FILE) [--table T] [--day N]
     polyprune journal export (--config FILE | --db FILE) --table T --format csv|json [-o OUT]
     polyprune journal new-cycle --config FILE    a damaged or empty journal moved aside
@@ -27,6 +28,7 @@ import sys
 from pathlib import Path
 
 from edge.app.clock import SimClock
+from edge.app.commissioning import COMMISSION_STEPS
 from edge.app.config import load_config
 from edge.app.journal import TABLES, Journal
 from edge.app.journal_check import inspect_journal, start_new_cycle, what_to_do
@@ -85,6 +87,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "commissioned). Exit 0 when `run` can start, else 2 with every problem.")
     check.add_argument("file", type=Path, help="the TOML configuration")
     check.set_defaults(func=_check)
+
+    commission = subparsers.add_parser(
+        "commission", help="measure what a first start needs and write it into the config",
+        description="Guided steps on the machine (stop the service first: the FarmBot's "
+                    "port is opened exclusively): the bed halves' origins and the tool slots "
+                    "(jog the gantry, confirm, record), the overhead camera's marks, the "
+                    "depth sensor's curve (measured pairs) and the nozzle's flow (a dose "
+                    "into a measuring cup). Each step writes into the file when done (a "
+                    "backup beside it first); `polyprune check-config` then says what is "
+                    "left.")
+    commission.add_argument("config", type=Path, help="the TOML configuration to write into")
+    commission.add_argument("--step", action="append", choices=COMMISSION_STEPS,
+                            dest="steps",
+                            help="run this step (repeat for more; default: the steps still "
+                                 "missing, all of them on the emulator)")
+    commission.add_argument("--captures", type=Path, default=Path("commission-captures"),
+                            help="folder for the overhead captures of the camera step "
+                                 "(default commission-captures)")
+    commission.set_defaults(func=_commission)
 
     journal = subparsers.add_parser("journal", help="list and export the garden journal")
     sub = journal.add_subparsers(dest="journal_command", required=True,
@@ -178,6 +199,36 @@ def _demo(args: argparse.Namespace) -> int:
     run = asyncio.run(run_demo(options, progress))
     summary = write_report(run)
     print(f"demo done in {run.seconds:.0f} s: {summary}")
+    return 0
+
+
+def _commission(args: argparse.Namespace) -> int:
+    from drivers.camera.sources import open_camera
+    from edge.app.commission import ConfigFile, ConsolePrompt, commission, default_steps
+    from edge.app.commissioning import missing_measurements
+
+    file = ConfigFile(args.config)
+    steps = args.steps or default_steps(file.config)
+    if not steps:
+        print(f"{args.config}: commissioned already (name a --step to measure again)")
+        return 0
+    camera = None
+    if "camera" in steps and file.config.camera.source != "twin":
+        settings = file.config.camera
+        auth = (settings.username, settings.password or "") if settings.username else None
+        camera = open_camera(settings.source, timeout_s=settings.timeout_s,
+                             max_age_s=settings.max_age_s, auth=auth)
+    written = asyncio.run(commission(file, steps, ConsolePrompt(), captures_dir=args.captures,
+                                     camera=camera))
+    if file.backup is not None:
+        print(f"the file as it was: {file.backup}")
+    print(f"written: {', '.join(written) or 'nothing'}")
+    missing = missing_measurements(file.config)
+    if missing:
+        print("still to measure:\n" + "\n".join(f"  {line}" for line in missing))
+        return 1
+    print(f"{args.config}: commissioned; `polyprune check-config {args.config}`, then "
+          "start the service")
     return 0
 
 

@@ -21,6 +21,9 @@ from edge.app.config import AppConfig
 
 log = logging.getLogger(__name__)
 
+# the guided steps of `polyprune commission`, in their order
+COMMISSION_STEPS = ("origin", "slots", "camera", "depth", "flow")
+
 
 class NotCommissioned(RuntimeError):
     """Motion was asked of a machine that is not commissioned (the reason lists what is

@@ -107,8 +107,13 @@ class Hardware:
     """The FarmBot and the tools of `config` (call `await start()` first)."""
 
     def __init__(self, config: AppConfig, *, link_overrides: Mapping[str, Any] | None = None,
-                 pin_factory: Any = None, world: GardenWorld | None = None) -> None:
+                 pin_factory: Any = None, world: GardenWorld | None = None,
+                 emulated_depth_cm: Callable[[tuple[float, float, float]], float] | None = None
+                 ) -> None:
         self.config = config
+        # without a world, what the emulated depth sensor sees at a position, cm (default:
+        # hardware.canopy_cm everywhere)
+        self.emulated_depth_cm = emulated_depth_cm
         self.tools_config = tools_config(config)
         self.link_overrides = dict(link_overrides or {})
         self.pin_factory = pin_factory
@@ -178,7 +183,7 @@ class Hardware:
             calibration = DepthCalibration.fit(list(self.tools_config.depth.calibration))
             self._unwire.append(attach_depth_sensor(
                 self.emulator, self.tools_config.depth.input.pin, calibration,
-                lambda _position: hw.canopy_cm))
+                self.emulated_depth_cm or (lambda _position: hw.canopy_cm)))
         await self.tools.prepare()
         log.info("hardware up: %s, gpio %s", "emulator" if self.emulated else port, hw.gpio)
 
