@@ -23,7 +23,7 @@ REGISTRARS: dict[str, tuple[str, ...]] = {
     "drivers.tools.cli": ("hw",),
     "edge.tracking.cli": ("track",),
     "edge.perception.cli": ("segment",),
-    "edge.app.cli": ("run", "demo", "check-config", "commission", "journal"),
+    "edge.app.cli": ("run", "demo", "check-config", "commission", "report", "journal"),
 }
 
 

@@ -4,6 +4,8 @@
     polyprune demo [--days 60] [--tool rotary|shears] [--out DIR]   the twin, both halves
     polyprune check-config FILE                  exit 0 when valid, else the errors, exit 2
     polyprune commission FILE [--step S ...]     measure and write what a first start needs
+    polyprune report (--config FILE | --db FILE) --out DIR [--images DIR] [--cycle N]
+                     [--from-day A] [--to-day B]  a garden's report (Table II, Fig. 4, Fig. 1)
     polyprune journal list (--config FILE | --db FILE) [--table T] [--day N]
     polyprune journal export (--config FILE | --db FILE) --table T --format csv|json [-o OUT]
     polyprune journal new-cycle --config FILE    a damaged or empty journal moved aside
@@ -26,13 +28,17 @@ import json
 import sqlite3
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from edge.app.clock import SimClock
 from edge.app.commissioning import COMMISSION_STEPS
-from edge.app.config import load_config
+from edge.app.config import AppConfig, load_config
 from edge.app.journal import TABLES, Journal
 from edge.app.journal_check import inspect_journal, start_new_cycle, what_to_do
 from edge.errors import UserError
+
+if TYPE_CHECKING:
+    from edge.app.garden_report import Rectifier
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -106,6 +112,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                             help="folder for the overhead captures of the camera step "
                                  "(default commission-captures)")
     commission.set_defaults(func=_commission)
+
+    report = subparsers.add_parser(
+        "report", help="a garden's report from its journal and archived captures",
+        description="The paper's figures for a real garden, as the demo writes them: Table "
+                    "II (the last day's share per type beside the paper's 1L and 1R), "
+                    "coverage and diversity over the cycle (Fig. 4) with the prune days and "
+                    "the water given, overhead captures with the tracked disks and the cut "
+                    "points (Fig. 1), and every prune and dose, for one cycle and any range "
+                    "of days. The service may be running meanwhile.")
+    where = report.add_mutually_exclusive_group(required=True)
+    where.add_argument("--config", type=Path,
+                       help="the service's configuration: its journal, its image archive "
+                            "and its camera calibration (captures drawn in the bed's frame)")
+    where.add_argument("--db", type=Path, help="the journal file (a copy will do)")
+    report.add_argument("--images", type=Path,
+                        help="the archived captures' folder, when they are no longer where "
+                             "the journal says (default: the config's camera.archive_dir)")
+    report.add_argument("--out", type=Path, required=True, help="report folder")
+    report.add_argument("--cycle", type=int, help="the cycle (default: the latest)")
+    report.add_argument("--from-day", type=int, help="first day (default: the cycle's first)")
+    report.add_argument("--to-day", type=int, help="last day (default: the cycle's last)")
+    report.add_argument("--overlay-day", type=int, action="append", dest="overlay_days",
+                        help="draw this day's capture (repeat; default: days 20, 30 and 40, "
+                             "or three days spread over the range)")
+    report.set_defaults(func=_report)
 
     journal = subparsers.add_parser("journal", help="list and export the garden journal")
     sub = journal.add_subparsers(dest="journal_command", required=True,
@@ -230,6 +261,61 @@ def _commission(args: argparse.Namespace) -> int:
     print(f"{args.config}: commissioned; `polyprune check-config {args.config}`, then "
           "start the service")
     return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from edge.app.garden_report import collect_journal, write_garden_report
+
+    images, rectify, title = args.images, None, "polyprune: a garden's cycle"
+    if args.config is not None:
+        config = load_config(args.config)
+        path = config.journal_path
+        images = images or config.data_path(config.camera.archive_dir)
+        title = f"polyprune: garden {config.garden.id}"
+        rectify = _rectifier(config)
+    else:
+        path = args.db
+    first = args.from_day if args.from_day is not None else -10**9
+    last = args.to_day if args.to_day is not None else 10**9
+    if first > last:
+        raise UserError(f"--from-day {first} is after --to-day {last}")
+    health = inspect_journal(path) if path.is_file() else None
+    if health is not None and health.state == "damaged":
+        raise UserError(f"{path} is damaged ({health.reason}): nothing was read")
+    try:
+        half = collect_journal(path, "garden", cycle=args.cycle, days=(first, last),
+                               images_dir=images)
+    except sqlite3.DatabaseError as exc:
+        raise UserError(f"{path}: {exc}") from None
+    try:
+        summary = write_garden_report(half, args.out, title=title,
+                                      overlay_on=args.overlay_days, rectify=rectify)
+    except OSError as exc:
+        raise UserError(f"--out {args.out}: cannot write the report there "
+                        f"({exc.strerror or exc})") from None
+    print(f"report of cycle {half.cycle}, days {min(half.disks | half.pipeline)}-"
+          f"{half.last_day()}: {summary}")
+    return 0
+
+
+def _rectifier(config: AppConfig) -> Rectifier | None:
+    """Captures warped into the bed half's frame, as the pipeline saw them (None when the
+    camera has no calibration: its captures are in that frame already)."""
+    calibration = config.camera.calibration
+    if calibration is None:
+        return None
+    from edge.perception.rectify import rectify
+
+    fitted = calibration.fitted()
+    half = config.tools.halves[config.garden.half]
+    px_per_cm = config.camera.px_per_cm
+
+    def warp(image: Any, state: Any) -> Any:
+        bed = state.placement.bed
+        return rectify(image, fitted, (half.origin_x_mm, half.origin_y_mm),
+                       (bed.width_cm, bed.height_cm), px_per_cm)
+
+    return warp
 
 
 def _check(args: argparse.Namespace) -> int:

@@ -14,49 +14,34 @@ journals) with the twin world's truth beside it.
 from __future__ import annotations
 
 import csv
-import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import cv2
 import numpy as np
 
 from drivers.sim.world import GardenWorld
 from edge.app.demo import DemoRun, HalfRun
-from edge.app.journal import Journal
-from edge.app.overlay import CUT_BGR, dashed_circle, draw_garden
+from edge.app.garden_report import (
+    OVERLAY_DAYS,
+    PAPER_1L,
+    PAPER_1R,
+    HalfReport,
+    collect_journal,
+    day_series,
+    fmt_figure,
+    mean_finite,
+    type_table,
+    write_overlays,
+    write_prunes,
+    write_table,
+)
 from edge.app.twin import world_of
-from edge.garden.calibration import TABLE_II_1L, TABLE_II_1L_TOTALS, TABLE_II_1R, TABLE_II_1R_TOTALS
 from edge.garden.report import Panel, plot_series
-from edge.garden.state import GardenState
-from edge.garden.types import plant_catalog
 from edge.tracking.metrics import disk_ious
 
-OVERLAY_DAYS = (20, 30, 40)
 NEAR_EMPTY_COVERAGE = 0.05  # true coverage under which a day's perception errors are apart
 # the paper's shears cycles (2L / 2R, day 60, section VIII)
 PAPER_SHEARS = {"diversity": 0.94, "coverage": 0.84}
-
-
-@dataclass
-class HalfReport:
-    """One half's figures by day: pipeline, truth, tracking error; its prunes."""
-
-    name: str
-    pipeline: dict[int, dict[str, Any]] = field(default_factory=dict)
-    truth: dict[int, dict[str, Any]] = field(default_factory=dict)
-    disks_truth: dict[int, dict[str, float]] = field(default_factory=dict)
-    tracking_iou: dict[int, float] = field(default_factory=dict)
-    states: dict[int, GardenState] = field(default_factory=dict)
-    true_states: dict[int, GardenState] = field(default_factory=dict)
-    images: dict[int, Path] = field(default_factory=dict)
-    prunes: list[dict[str, Any]] = field(default_factory=list)
-    sessions: int = 0
-
-    def last_day(self) -> int:
-        return max(self.pipeline, default=0)
 
 
 def _world(run: HalfRun) -> GardenWorld:
@@ -67,16 +52,9 @@ def _world(run: HalfRun) -> GardenWorld:
 
 
 def collect(run: HalfRun, journal_path: Path) -> HalfReport:
-    """One half's report data from its events, journal and world."""
-    out = HalfReport(run.name)
-    for event in run.events:
-        if event["type"] == "state estimated":
-            out.pipeline[int(event["day"])] = {"coverage": event["coverage"],
-                                               "diversity": event["diversity"],
-                                               "normalised": event.get("normalised", {})}
-        elif event["type"] == "prune session" and (event.get("pruned") or event.get("failed")
-                                                   or event.get("not_cut")):
-            out.sessions += 1
+    """One half's report data: what its journal holds, as for a real garden, and the
+    twin world's truth beside it (image and disk figures, true disks, what each cut took)."""
+    out = collect_journal(journal_path, run.name)
     world = _world(run)
     for day, metrics in world.seen.items():
         out.truth[day] = {"coverage": float(metrics.coverage),
@@ -87,55 +65,28 @@ def collect(run: HalfRun, journal_path: Path) -> HalfReport:
                                 "diversity": float(metrics.diversity),
                                 "normalised": {k: float(v)
                                                for k, v in metrics.normalised.items()}}
-    with Journal(journal_path) as journal:
-        for row in journal.rows("states"):
-            state = GardenState.from_dict(json.loads(row["state"]))
-            out.states[int(row["day"])] = state
-            true_state = world.history.get(int(row["day"]), (None, None))[0]
-            if true_state is not None:
-                out.true_states[int(row["day"])] = true_state
-                ious = [v for pid, v in disk_ious(state, true_state.disks).items()
-                        if true_state.disks[pid].radius_cm >= 1.0 and math.isfinite(v)]
-                if ious:
-                    out.tracking_iou[int(row["day"])] = float(np.mean(ious))
-        for row in journal.rows("images"):
-            if row["status"] == "ok" and row["path"]:
-                out.images[int(row["day"])] = Path(row["path"])  # the day's last capture
-        prune_rows = {r["action_key"]: r for r in journal.rows("prunes")}
-        cuts = list(world.cuts)
-        for action in journal.actions():
-            if not action.action.startswith("prune"):
-                continue
-            plan = action.plan or {}
-            record = json.loads(prune_rows[action.key]["record"]) \
-                if action.key in prune_rows else (action.result or {})
-            servo = record.get("servo") or {}
-            check = record.get("cut_check") or {}
-            point = record.get("point_cm") or plan.get("point_cm")
-            world_cut = None
-            if point is not None and action.status == "done":
-                near = [c for c in cuts if c.day == action.day and
-                        math.dist(c.point_cm, point) < 1.5]
-                if near:
-                    world_cut = near[0]
-                    cuts.remove(world_cut)
-            out.prunes.append({
-                "day": action.day, "plant": action.plant, "status": action.status,
-                "error": action.error or "", "reason": plan.get("reason", ""),
-                "point_cm": point, "radius_cm": plan.get("radius_cm"),
-                "servo_converged": servo.get("converged"),
-                "servo_iterations": servo.get("iterations"),
-                "servo_error_cm": servo.get("error_cm"),
-                "leaf_gone": check.get("leaf_gone"),
-                "depth_cm": record.get("depth_cm"),
-                "world_leaves_taken": ({p.plant_id: len(p.taken) for p in world_cut.plants
-                                        if p.taken} if world_cut else {}),
-            })
+    for day, state in out.states.items():
+        true_state = world.history.get(day, (None, None))[0]
+        if true_state is None:
+            continue
+        out.true_states[day] = true_state
+        ious = [v for pid, v in disk_ious(state, true_state.disks).items()
+                if true_state.disks[pid].radius_cm >= 1.0 and math.isfinite(v)]
+        if ious:
+            out.tracking_iou[day] = float(np.mean(ious))
+    cuts = list(world.cuts)
+    for prune in out.prunes:
+        point = prune["point_cm"]
+        world_cut = None
+        if point is not None and prune["status"] == "done":
+            near = [c for c in cuts if c.day == prune["day"] and
+                    math.dist(c.point_cm, point) < 1.5]
+            if near:
+                world_cut = near[0]
+                cuts.remove(world_cut)
+        prune["world_leaves_taken"] = ({p.plant_id: len(p.taken) for p in world_cut.plants
+                                        if p.taken} if world_cut else {})
     return out
-
-
-def _fmt(value: float | None) -> str:
-    return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
 
 
 def table_ii(unpruned: HalfReport, pruned: HalfReport
@@ -143,100 +94,14 @@ def table_ii(unpruned: HalfReport, pruned: HalfReport
     """Day-final v_i per type: pipeline and image truth of both halves beside the paper's
     1L / 1R, then diversity and coverage (with the true disks', the simulator's view, too).
     The markdown table, and its rows as numbers (None: not measured) for the CSV."""
-    head = ["plant type", "paper 1L", "unpruned", "unpruned truth", "unpruned disks",
-            "paper 1R", "pruned", "pruned truth", "pruned disks"]
-    rows: list[list[str | float | None]] = []
     ud, pd = unpruned.last_day(), pruned.last_day()
-    u_truth, p_truth = unpruned.truth.get(ud, {}), pruned.truth.get(pd, {})
-    u_disks, p_disks = unpruned.disks_truth.get(ud, {}), pruned.disks_truth.get(pd, {})
-    for name in plant_catalog().names:
-        rows.append([name, TABLE_II_1L[name],
-                     unpruned.pipeline.get(ud, {}).get("normalised", {}).get(name),
-                     u_truth.get("normalised", {}).get(name),
-                     u_disks.get("normalised", {}).get(name),
-                     TABLE_II_1R[name],
-                     pruned.pipeline.get(pd, {}).get("normalised", {}).get(name),
-                     p_truth.get("normalised", {}).get(name),
-                     p_disks.get("normalised", {}).get(name)])
-    for key in ("diversity", "coverage"):
-        rows.append([key, TABLE_II_1L_TOTALS[key], unpruned.pipeline.get(ud, {}).get(key),
-                     u_truth.get(key), u_disks.get(key), TABLE_II_1R_TOTALS[key],
-                     pruned.pipeline.get(pd, {}).get(key), p_truth.get(key),
-                     p_disks.get(key)])
-
-    def cell(value: str | float | None, bold: bool) -> str:
-        text = value if isinstance(value, str) else _fmt(value)
-        return f"**{text}**" if bold and isinstance(value, str) else text
-
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(cell(v, r[0] in ("diversity", "coverage")) for v in r) + " |"
-              for r in rows]
-    return "\n".join(lines), [head, *rows]
-
-
-def _overlay(image_path: Path, state: GardenState | None, truth: GardenState | None,
-             cuts_cm: list[tuple[float, float]]) -> np.ndarray | None:
-    """The capture with the true disks, the tracked disks and the day's cut points."""
-    image = cv2.imread(str(image_path))
-    if image is None:
-        return None
-    return draw_garden(image, state, truth, cuts_cm)
-
-
-def _label(image: np.ndarray, text: str) -> np.ndarray:
-    out = image.copy()
-    cv2.rectangle(out, (0, 0), (min(out.shape[1], 12 + 11 * len(text)), 26), (0, 0, 0), -1)
-    cv2.putText(out, text, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1,
-                cv2.LINE_AA)
-    return out
-
-
-def _key(width: int, types: list[str]) -> np.ndarray:
-    """The overlays' colour key: what each mark is, and each type's colour."""
-    key = np.full((54, width, 3), 255, np.uint8)
-    font, black = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0)
-    cv2.circle(key, (16, 16), 9, (80, 80, 80), 2, cv2.LINE_AA)
-    cv2.putText(key, "tracked disk (type colour)", (32, 21), font, 0.45, black, 1, cv2.LINE_AA)
-    key[6:28, 250:274] = (90, 90, 90)
-    dashed_circle(key, (262, 16), 9, (255, 255, 255))
-    cv2.putText(key, "true disk", (280, 21), font, 0.45, black, 1, cv2.LINE_AA)
-    cv2.line(key, (380, 9), (394, 23), CUT_BGR, 2, cv2.LINE_AA)
-    cv2.line(key, (380, 23), (394, 9), CUT_BGR, 2, cv2.LINE_AA)
-    cv2.putText(key, "cut point that day", (402, 21), font, 0.45, black, 1, cv2.LINE_AA)
-    catalog, x = plant_catalog(), 10
-    for name in types:
-        r, g, b = catalog.get(name).label_rgb
-        cv2.rectangle(key, (x, 34), (x + 14, 48), (b, g, r), -1)
-        cv2.putText(key, name, (x + 18, 46), font, 0.4, black, 1, cv2.LINE_AA)
-        x += 26 + 8 * len(name)
-    return key
-
-
-def write_overlays(out: Path, halves: list[HalfReport]) -> list[str]:
-    """overlay_day<N>.png for the overlay days both halves have; the file names."""
-    written = []
-    for day in OVERLAY_DAYS:
-        panels = []
-        for half in halves:
-            path = half.images.get(day)
-            cuts = [tuple(p["point_cm"]) for p in half.prunes
-                    if p["day"] == day and p["status"] == "done" and p["point_cm"]]
-            image = _overlay(path, half.states.get(day), half.true_states.get(day),
-                             cuts) if path else None
-            if image is not None:
-                panels.append(_label(image, f"{half.name}, day {day}"))
-        if len(panels) == len(halves):
-            height = max(p.shape[0] for p in panels)
-            panels = [cv2.copyMakeBorder(p, 0, height - p.shape[0], 0, 8, cv2.BORDER_CONSTANT,
-                                         value=(255, 255, 255)) for p in panels]
-            row = np.hstack(panels)
-            reference = next((s for h in halves for s in (h.states.get(day),
-                                                           h.true_states.get(day)) if s), None)
-            types = list(dict.fromkeys(p.type for p in reference.plants)) if reference else []
-            name = f"overlay_day{day}.png"
-            cv2.imwrite(str(out / name), np.vstack([row, _key(row.shape[1], types)]))
-            written.append(name)
-    return written
+    return type_table([
+        ("paper 1L", PAPER_1L), ("unpruned", unpruned.pipeline.get(ud, {})),
+        ("unpruned truth", unpruned.truth.get(ud, {})),
+        ("unpruned disks", unpruned.disks_truth.get(ud, {})),
+        ("paper 1R", PAPER_1R), ("pruned", pruned.pipeline.get(pd, {})),
+        ("pruned truth", pruned.truth.get(pd, {})),
+        ("pruned disks", pruned.disks_truth.get(pd, {}))])
 
 
 def write_report(run: DemoRun) -> Path:
@@ -246,17 +111,13 @@ def write_report(run: DemoRun) -> Path:
     unpruned, pruned = halves
     days = sorted(set(unpruned.pipeline) | set(pruned.pipeline))
 
-    def series(data: dict[int, dict[str, Any]], key: str) -> list[float]:
-        """`key` of each day in `data` (NaN where not measured)."""
-        return [float(data.get(d, {}).get(key, float("nan"))) for d in days]
-
     panels = []
     for key, title, y_label in (("coverage", "coverage c(t)", "fraction of the bed covered"),
                                 ("diversity", "diversity d(t)", "normalised entropy (0-1)")):
         panels.append(Panel(title, y_label, {
-            f"{h.name}": series(h.pipeline, key) for h in halves} | {
-            f"{h.name} (image truth)": series(h.truth, key) for h in halves} | {
-            f"{h.name} (true disks)": series(h.disks_truth, key) for h in halves}))
+            f"{h.name}": day_series(days, h.pipeline, key) for h in halves} | {
+            f"{h.name} (image truth)": day_series(days, h.truth, key) for h in halves} | {
+            f"{h.name} (true disks)": day_series(days, h.disks_truth, key) for h in halves}))
     plot_series(out / "coverage_diversity.png", panels, days,
                 marks=sorted({int(p["day"]) for p in pruned.prunes}))
 
@@ -271,30 +132,13 @@ def write_report(run: DemoRun) -> Path:
                             t.get("coverage"), t.get("diversity"), k.get("coverage"),
                             k.get("diversity"), h.tracking_iou.get(d)])
 
-    table_md, table_rows = table_ii(unpruned, pruned)
-    (out / "table_ii.md").write_text(table_md + "\n")
-    with (out / "table_ii.csv").open("w", newline="") as f:
-        csv.writer(f).writerows([["" if v is None else v for v in row]
-                                 for row in table_rows])
-
-    prune_fields = ["day", "plant", "status", "error", "reason", "point_cm", "radius_cm",
-                    "servo_converged", "servo_iterations", "servo_error_cm", "leaf_gone",
-                    "depth_cm", "world_leaves_taken"]
-    with (out / "prunes.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, prune_fields)
-        w.writeheader()
-        for row in pruned.prunes + unpruned.prunes:
-            w.writerow({**row, "point_cm": json.dumps(row["point_cm"]),
-                        "world_leaves_taken": json.dumps(row["world_leaves_taken"])})
-    overlays = write_overlays(out, halves)
+    table_md = write_table(out, table_ii(unpruned, pruned))
+    write_prunes(out / "prunes.csv", pruned.prunes + unpruned.prunes,
+                 extra=("world_leaves_taken",))
+    overlays = write_overlays(out, halves, OVERLAY_DAYS)
     summary = out / "summary.md"
     summary.write_text(_summary(run, halves, table_md, overlays))
     return summary
-
-
-def _mean(values: list[float]) -> float:
-    finite = [v for v in values if v is not None and math.isfinite(v)]
-    return float(np.mean(finite)) if finite else float("nan")
 
 
 def _summary(run: DemoRun, halves: list[HalfReport], table_md: str,
@@ -365,13 +209,13 @@ def _summary(run: DemoRun, halves: list[HalfReport], table_md: str,
         for days, what in ((near_empty, "near-empty"), (grown, "the rest")):
             if not days:
                 continue
-            cov = _mean([abs(h.pipeline[d]["coverage"] - h.truth[d]["coverage"])
+            cov = mean_finite([abs(h.pipeline[d]["coverage"] - h.truth[d]["coverage"])
                          for d in days])
-            div = _mean([abs(h.pipeline[d]["diversity"] - h.truth[d]["diversity"])
+            div = mean_finite([abs(h.pipeline[d]["diversity"] - h.truth[d]["diversity"])
                          for d in days])
-            iou = _mean([h.tracking_iou[d] for d in days if d in h.tracking_iou])
+            iou = mean_finite([h.tracking_iou[d] for d in days if d in h.tracking_iou])
             lines.append(f"| {h.name} | {what}: {days[0]}-{days[-1]} ({len(days)}) | "
-                         f"{_fmt(cov)} | {_fmt(div)} | {_fmt(iou)} |")
+                         f"{fmt_figure(cov)} | {fmt_figure(div)} | {fmt_figure(iou)} |")
     lines += ["", "Per day: [series.csv](series.csv)."]
     if overlays:
         lines += ["", "## Overhead images: tracked disks, true disks and cut points (Fig. 1)", ""]

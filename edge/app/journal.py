@@ -7,6 +7,8 @@ Tables (times are UTC ISO 8601 strings; JSON columns hold the records as data):
                `c<cycle>/d<day>/<plant>/<action>`: planned -> started -> done | failed |
                cancelled | interrupted (started, then the service died)
     states     the GardenState of each day (JSON), and where it came from
+    metrics    each day's coverage, diversity and per-type share as the overhead image
+               gave them (the paper's measure), and from which segmentation
     tracks     the tracker's output per day (disks, tracker names, confidences)
     prunes     prune records (the tool sequence's record as JSON)
     doses      water given, per plant and day, mL
@@ -36,9 +38,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 1
-TABLES = ("tasks", "actions", "states", "tracks", "prunes", "doses", "errors", "images",
-          "cut_steps", "mounts")
+# 2: the metrics table (a journal of version 1 gains it, empty, when opened)
+SCHEMA_VERSION = 2
+TABLES = ("tasks", "actions", "states", "metrics", "tracks", "prunes", "doses", "errors",
+          "images", "cut_steps", "mounts")
 FINAL = ("done", "failed", "cancelled", "interrupted", "skipped")
 
 _SCHEMA = """
@@ -53,6 +56,10 @@ CREATE TABLE IF NOT EXISTS actions (
     ended_at TEXT, plan TEXT, result TEXT, error TEXT);
 CREATE TABLE IF NOT EXISTS states (
     cycle INTEGER NOT NULL, day INTEGER NOT NULL, source TEXT NOT NULL, state TEXT NOT NULL,
+    at TEXT NOT NULL, PRIMARY KEY (cycle, day));
+CREATE TABLE IF NOT EXISTS metrics (
+    cycle INTEGER NOT NULL, day INTEGER NOT NULL, source TEXT NOT NULL,
+    coverage REAL NOT NULL, diversity REAL NOT NULL, normalised TEXT NOT NULL,
     at TEXT NOT NULL, PRIMARY KEY (cycle, day));
 CREATE TABLE IF NOT EXISTS tracks (
     cycle INTEGER NOT NULL, day INTEGER NOT NULL, output TEXT NOT NULL, at TEXT NOT NULL,
@@ -133,7 +140,9 @@ class Journal:
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.executescript(_SCHEMA)
-        self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
+        self._db.execute(
+            "INSERT INTO meta VALUES ('schema', ?1) ON CONFLICT (key) DO UPDATE SET value = ?1"
+            " WHERE CAST(value AS INTEGER) < CAST(?1 AS INTEGER)", (str(SCHEMA_VERSION),))
         self.closed = False
 
     # -- life cycle ------------------------------------------------------------------------
@@ -298,6 +307,14 @@ class Journal:
         rows = self._query(sql + " ORDER BY day DESC LIMIT 1", args)
         return (rows[0]["day"], json.loads(rows[0]["state"])) if rows else None
 
+    def save_metrics(self, cycle: int, day: int, coverage: float, diversity: float,
+                     normalised: dict[str, float], source: str) -> None:
+        """The day's image metrics (fractions 0-1; `normalised`: v_i per type)."""
+        with self._tx() as db:
+            db.execute("INSERT OR REPLACE INTO metrics VALUES (?, ?, ?, ?, ?, ?, ?)",
+                       (cycle, day, source, float(coverage), float(diversity),
+                        _json(normalised), self._at()))
+
     def save_track(self, cycle: int, day: int, output: dict[str, Any]) -> None:
         """The tracker's output of `day`."""
         with self._tx() as db:
@@ -406,7 +423,7 @@ class Journal:
             yield table, self._query(f"SELECT COUNT(*) AS n FROM {table}")[0]["n"]
 
 
-_JSON_COLUMNS = ("plan", "result", "state", "output", "record")
+_JSON_COLUMNS = ("plan", "result", "state", "output", "record", "normalised")
 
 
 def _decoded(row: dict[str, Any]) -> dict[str, Any]:

@@ -124,6 +124,9 @@ class SensingJob:
         metrics = {"coverage": round(float(estimate.metrics.coverage), 4),
                    "diversity": round(float(estimate.metrics.diversity), 4)}
         normalised = {t: round(float(v), 4) for t, v in estimate.metrics.normalised.items()}
+        await journal.run(journal.journal.save_metrics, garden.cycle, day,
+                          metrics["coverage"], metrics["diversity"], normalised,
+                          garden.config.perception.segmentation)
         report.status.last_metrics = {"day": day, **metrics, "normalised": normalised}
         if estimate.labels is not None:
             bed = garden.placement.bed

@@ -67,19 +67,21 @@ def results_json(results: Sequence[CycleResult]) -> str:
 @dataclass(frozen=True)
 class Panel:
     """One line chart: its title, its y-axis label (with units) and {series name: values},
-    one value per day of the chart (NaN: undefined that day, left out)."""
+    one value per day of the chart (NaN: undefined that day, left out); the y axis runs
+    from 0 to `y_max`."""
 
     title: str
     y_label: str
     series: dict[str, Sequence[float]]
+    y_max: float = 1.0
 
 
 def plot_series(path: Path, panels: Sequence[Panel], days: Sequence[int] | None = None, *,
                 marks: Sequence[int] = (), marks_label: str = "prune day",
                 x_label: str = "day", size_px: tuple[int, int] = (900, 420)) -> None:
-    """Side-by-side line charts as a PNG, y from 0 to 1: x is the day (`days`, by default
-    1..n), `marks` are days drawn as dashed verticals, and the legend is under the plot so
-    it hides no line. Undefined values (NaN) break their line."""
+    """Side-by-side line charts as a PNG, y from 0 to each panel's y_max: x is the day
+    (`days`, by default 1..n), `marks` are days drawn as dashed verticals, and the legend
+    is under the plot so it hides no line. Undefined values (NaN) break their line."""
     import cv2  # here: OpenCV costs `polyprune sim --json` a tenth of its start-up
 
     n = max((len(v) for p in panels for v in p.series.values()), default=1)
@@ -100,15 +102,17 @@ def plot_series(path: Path, panels: Sequence[Panel], days: Sequence[int] | None 
         def x_of(day: float, left: int = left, right: int = right) -> int:
             return round(left + (right - left) * (day - first) / span)
 
-        def y_of(value: float, top: int = top, bottom: int = bottom) -> int:
-            return round(bottom - (bottom - top) * float(np.clip(value, 0, 1)))
+        def y_of(value: float, top: int = top, bottom: int = bottom,
+                 y_max: float = panel.y_max) -> int:
+            return round(bottom - (bottom - top) * float(np.clip(value / y_max, 0, 1)))
 
         cv2.rectangle(img, (left, top), (right, bottom), black, 1)
         cv2.putText(img, panel.title, (left, 28), font, 0.6, black, 1, cv2.LINE_AA)
         for t in range(0, 11, 2):
-            y = y_of(t / 10)
+            y = y_of(t / 10 * panel.y_max)
             cv2.line(img, (left - 4, y), (left, y), black, 1)
-            cv2.putText(img, f"{t / 10:.1f}", (left - 34, y + 4), font, 0.4, black, 1)
+            cv2.putText(img, f"{t / 10 * panel.y_max:.1f}", (left - 34, y + 4), font, 0.4,
+                        black, 1)
         label_size = cv2.getTextSize(panel.y_label, font, 0.45, 1)[0]
         label = np.full((label_size[1] + 8, label_size[0] + 4, 3), 255, np.uint8)
         cv2.putText(label, panel.y_label, (2, label_size[1] + 2), font, 0.45, black, 1,

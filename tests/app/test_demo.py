@@ -131,3 +131,62 @@ def test_the_report(short_cycle: DemoRun) -> None:
         assert all(v == "" or 0 <= float(v) <= 1 for v in row[1:]), row  # numbers only
     disks = [table[0].index("unpruned disks"), table[0].index("pruned disks")]
     assert all(row[i] != "" for row in table[1:] for i in disks)  # the simulator's view too
+
+
+def test_a_gardens_own_report_from_its_journal(short_cycle: DemoRun, tmp_path,
+                                                capsys) -> None:
+    """`polyprune report` on the pruned half's journal and captures, as for a real garden:
+    the figures are the journal's, for the days asked, drawn by the demo's own code."""
+    import json
+    import shutil
+
+    from edge.cli import main
+
+    half = short_cycle.options.out / "pruned"
+    # the journal and the archive copied elsewhere, as a grower would back them up
+    copy = tmp_path / "backup"
+    shutil.copytree(half, copy)
+    out = tmp_path / "report"
+    assert main(["report", "--db", str(copy / "journal.sqlite"), "--images",
+                 str(copy / "images"), "--out", str(out), "--from-day", "28",
+                 "--to-day", "40"]) == 0
+    with Journal(copy / "journal.sqlite") as journal:
+        metrics = {r["day"]: r for r in journal.rows("metrics")}
+        prunes = [a for a in journal.actions() if a.action == "prune" and 28 <= a.day <= 40]
+        doses = [r for r in journal.rows("doses") if 28 <= r["day"] <= 40]
+    with (out / "series.csv").open() as f:
+        series = list(csv.DictReader(f))
+    assert [int(r["day"]) for r in series] == list(range(28, 41))
+    assert [float(r["diversity"]) for r in series] == [metrics[d]["diversity"]
+                                                       for d in range(28, 41)]
+    assert sum(float(r["water_ml"]) for r in series) == sum(r["dose_ml"] for r in doses) > 0
+    with (out / "table_ii.csv").open() as f:
+        table = list(csv.reader(f))
+    assert table[0] == ["plant type", "paper 1L (no pruning)", "paper 1R (rotary)",
+                        "day 40: image", "day 40: tracked disks"]
+    image = {row[0]: row[3] for row in table[1:]}
+    assert float(image["diversity"]) == metrics[40]["diversity"]
+    for name, share in json.loads(metrics[40]["normalised"]).items():
+        assert float(image[name]) == pytest.approx(share)
+    with (out / "prunes.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == len(prunes) > 0
+    with (out / "doses.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == len(doses)
+    text = (out / "summary.md").read_text()
+    for name in ("coverage_diversity.png", "overlay_day30.png", "overlay_day40.png"):
+        assert (out / name).is_file() and f"({name})" in text, name
+    assert "Water:" in text and "cuts planned" in text
+    # the demo's own report shows the same pipeline figures for day 40
+    demo_table = (short_cycle.options.out / "table_ii.csv")
+    if demo_table.is_file():
+        with demo_table.open() as f:
+            demo = {row[0]: row for row in csv.reader(f)}
+        column = demo["plant type"].index("pruned")
+        assert float(demo["diversity"][column]) == float(image["diversity"])
+    # a cycle the journal does not hold, and a day range with nothing estimated
+    assert main(["report", "--db", str(copy / "journal.sqlite"), "--out", str(out),
+                 "--cycle", "7"]) == 2
+    assert main(["report", "--db", str(copy / "journal.sqlite"), "--out", str(out),
+                 "--from-day", "50"]) == 2
+    errors = capsys.readouterr().err
+    assert "no cycle 7 (cycles: 1)" in errors and "no estimated day in days 50-" in errors
