@@ -111,7 +111,7 @@ class GardenApp:
         self.pruning = PruneSession(self, self.sensing, self.operator, prune_model=prune_model,
                                     onboard=onboard, onboard_model=onboard_model)
         self.schedule_runner = ScheduleRunner(self)
-        self.commands = CommandHandler(self, self._reply)
+        self.commands = CommandHandler(self, self._reply, awaiting=self._awaiting)
         self._action: asyncio.Task[Any] | None = None
         self._step: asyncio.Future[Any] | None = None
         self._aborted_step: asyncio.Future[Any] | None = None  # the step a pause aborted
@@ -235,9 +235,15 @@ class GardenApp:
             "last_metrics": status.last_metrics,
             "last_prune": status.last_prune,
             "last_dose": status.last_dose,
+            "awaiting_confirmation": status.awaiting_confirmation,
             "last_error": status.last_error,
             "at": now.isoformat(timespec="seconds"),
         }
+
+    def _awaiting(self, doc: dict[str, Any] | None) -> None:
+        """A session command waits for cmd/confirm (doc), or no longer (None)."""
+        self.report.status.awaiting_confirmation = doc
+        self.report.publish_state()
 
     def _operator_needed(self, tool: str | None) -> str | None:
         """What an operator must do before the garden can go on, None when nothing."""

@@ -1,21 +1,31 @@
 """MQTT commands to the garden: parse and validate, refuse with the reason, or dispatch to
-the service, and reply on `cmd/<name>/result` (accepted, then done or failed)."""
+the service, and reply on `cmd/<name>/result` (accepted, then done or failed).
+
+A prune or irrigate command sent with `confirm: true` (what Home Assistant's session
+buttons send) starts nothing: it is answered `waiting` and waits CONFIRM_WINDOW_S for
+`cmd/confirm`, which starts it as if it came then. A newer one replaces it; an e-stop, a
+pause or the window's end drop it."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import datetime as dt
 import logging
+import time
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 
 from drivers.tools.errors import ToolConfigError
 from edge.app.commands import (
+    CONFIRM_WINDOW_S,
     MAX_NAME_CHARS,
     CommandError,
     CorrectCommand,
     IrrigateCommand,
     PruneCommand,
     ToolCommand,
+    _Command,
     parse_command,
     reply,
     shorten,
@@ -77,11 +87,42 @@ class CommandHandler:
     """Handles each command `name` with its raw `payload` (in the loop); `send(name, doc)`
     publishes a reply."""
 
-    def __init__(self, target: CommandTarget, send: Callable[[str, dict[str, Any]], None]
-                 ) -> None:
+    def __init__(self, target: CommandTarget, send: Callable[[str, dict[str, Any]], None],
+                 *, awaiting: Callable[[dict[str, Any] | None], None] | None = None,
+                 confirm_window_s: float = CONFIRM_WINDOW_S) -> None:
         self.target = target
         self.send = send
+        # told {"command", "until"} while a session command waits for cmd/confirm, then None
+        self.awaiting = awaiting
+        self.confirm_window_s = confirm_window_s
+        self._pending: tuple[str, _Command, float] | None = None
+        self._pending_timer: asyncio.TimerHandle | None = None
         self._spawned: set[asyncio.Task[Any]] = set()
+
+    def _set_pending(self, name: str | None, command: _Command | None = None) -> None:
+        """A session command waiting for cmd/confirm (None: nothing waits)."""
+        if self._pending_timer is not None:
+            self._pending_timer.cancel()
+            self._pending_timer = None
+        if name is None or command is None:
+            had, self._pending = self._pending is not None, None
+            if had and self.awaiting is not None:
+                self.awaiting(None)
+            return
+        self._pending = (name, command, time.monotonic() + self.confirm_window_s)
+        with contextlib.suppress(RuntimeError):  # outside a loop: expires when next asked
+            self._pending_timer = asyncio.get_running_loop().call_later(
+                self.confirm_window_s, self._set_pending, None)
+        if self.awaiting is not None:
+            until = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=self.confirm_window_s)
+            self.awaiting({"command": name, "until": until.isoformat(timespec="seconds")})
+
+    def _take_pending(self) -> tuple[str, _Command] | None:
+        pending = self._pending
+        self._set_pending(None)
+        if pending is None or time.monotonic() > pending[2]:
+            return None
+        return pending[0], pending[1].model_copy(update={"confirm": False})
 
     def handle(self, name: str, payload: bytes, retained: bool = False) -> None:
         """One command: validate, refuse with a reason, or act. A retained command (the
@@ -101,6 +142,7 @@ class CommandHandler:
         target = self.target
         cleared = retained and not payload.strip()
         if name == "estop":  # first, before parsing anything: the E goes out now
+            self._set_pending(None)
             try:
                 target.estop("estop command")
             except Exception as exc:
@@ -134,6 +176,18 @@ class CommandHandler:
             assert isinstance(command, CorrectCommand)
             self.send(name, target.operator.correct(command))
             return
+        if name == "confirm":
+            pending = self._take_pending()
+            if pending is None:
+                self.send(name, reply(name, "refused", cid, "nothing waits for a "
+                                      "confirmation (or it waited longer than "
+                                      f"{self.confirm_window_s:g} s)"))
+                return
+            self.send(name, reply(name, "done", cid, detail={"confirmed": pending[0]}))
+            name, command = pending
+            cid = command.id
+        elif name == "pause":
+            self._set_pending(None)
         refusal = target.machine.refusal(name)
         if refusal is None and name in ("prune", "irrigate", "capture", "tool") and target.busy:
             refusal = f"cannot trigger {name}: {target.action_name or 'an action'} is " \
@@ -164,6 +218,8 @@ class CommandHandler:
             if unknown:
                 self.send(name, reply(name, "error", cid, f"unknown plants: {unknown}"))
                 return
+            if self._waits(name, command):
+                return
             self.send(name, reply(name, "accepted", cid))
             self.spawn(name, cid, target.commanded(
                 lambda day: target.irrigate(day, command.plants, command.dose_ml,
@@ -174,10 +230,23 @@ class CommandHandler:
                 self.send(name, reply(name, "error", cid,
                                       f"unknown plant {command.plant!r}"))
                 return
+            if self._waits(name, command):
+                return
             self.send(name, reply(name, "accepted", cid))
             self.spawn(name, cid, target.commanded(
                 lambda day: target.prune_session(day, plant=command.plant, rate=command.rate,
                                                  tool=command.tool, manual=True)))
+
+    def _waits(self, name: str, command: PruneCommand | IrrigateCommand) -> bool:
+        """Whether `command` asks for a confirmation first (then it waits, answered)."""
+        if not command.confirm:
+            return False
+        self._set_pending(name, command)
+        what = "the prune session" if name == "prune" else "the watering"
+        self.send(name, reply(name, "waiting", command.id,
+                              f"confirm to start {what}: cmd/confirm (Home Assistant: "
+                              f"Confirm) within {self.confirm_window_s:g} s"))
+        return True
 
     def spawn(self, name: str, cid: str | None, awaitable: Awaitable[Any]) -> None:
         """Run an accepted command's work; reply done (with its detail) or failed."""

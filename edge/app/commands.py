@@ -35,6 +35,8 @@ class PruneCommand(_Command):
     plant: str | None = Field(None, min_length=1, max_length=64)
     rate: float | None = Field(None, gt=0, lt=1)
     tool: Literal["rotary", "shears"] | None = None
+    confirm: bool = Field(False, description="start only once cmd/confirm follows within "
+                                             "CONFIRM_WINDOW_S (Home Assistant's button)")
 
     @model_validator(mode="after")
     def _rate_of_one(self) -> PruneCommand:
@@ -49,6 +51,8 @@ class IrrigateCommand(_Command):
 
     plants: list[str] | None = Field(None, min_length=1, max_length=200)
     dose_ml: float | None = Field(None, gt=0, le=5000)
+    confirm: bool = Field(False, description="start only once cmd/confirm follows within "
+                                             "CONFIRM_WINDOW_S (Home Assistant's button)")
 
 
 class CorrectCommand(_Command):
@@ -77,7 +81,7 @@ class ToolCommand(_Command):
 
 
 class PlainCommand(_Command):
-    """pause, resume, estop, unlock, capture: no arguments."""
+    """pause, resume, estop, unlock, capture, confirm: no arguments."""
 
 
 MODELS: dict[str, type[_Command]] = {
@@ -88,11 +92,14 @@ MODELS: dict[str, type[_Command]] = {
     "estop": PlainCommand,
     "unlock": PlainCommand,
     "capture": PlainCommand,
+    "confirm": PlainCommand,
     "correct": CorrectCommand,
     "tool": ToolCommand,
 }
 
 
+# how long a session command sent with `confirm: true` waits for cmd/confirm, s
+CONFIRM_WINDOW_S = 60.0
 MAX_PAYLOAD_BYTES = 16 * 1024  # a command is a few fields; the broker refuses more too
 NEEDS_OBJECT = frozenset({"prune", "irrigate"})  # an empty payload must not mean "all"
 # a reply stays small whatever the command was (a 16 KiB payload of unknown keys, a topic
@@ -154,7 +161,8 @@ def shorten(text: str, limit: int) -> str:
 
 def reply(name: str, status: str, command_id: str | None = None, reason: str | None = None,
           detail: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A reply document (status: accepted, refused, done, failed, error); the name and the
+    """A reply document (status: accepted, waiting (for cmd/confirm), refused, done, failed,
+    error); the name and the
     reason are shortened to stay far below any broker's packet limit."""
     doc: dict[str, Any] = {"command": shorten(name, MAX_NAME_CHARS), "status": status}
     if command_id is not None:

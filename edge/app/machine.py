@@ -55,7 +55,8 @@ TRANSITIONS: dict[AppState, frozenset[AppState]] = {
     S.FAULT: frozenset({S.IDLE, S.ESTOPPED, S.STOPPING}),
     S.STOPPING: frozenset(),
 }
-COMMANDS = ("prune", "irrigate", "pause", "resume", "estop", "unlock", "capture", "tool")
+COMMANDS = ("prune", "irrigate", "confirm", "pause", "resume", "estop", "unlock", "capture",
+            "tool")
 
 
 class IllegalTransition(RuntimeError):

@@ -222,12 +222,22 @@ class MqttBridge:
             comp["stat_t"] = self.state_topic
         cmps["overhead"] = {"p": "image", "name": "Overhead image",
                             "image_topic": self.image_topic, "content_type": "image/jpeg"}
+        cmps["awaiting_confirmation"] = {
+            "p": "binary_sensor", "name": "Awaiting confirmation", "stat_t": self.state_topic,
+            "val_tpl": "{{ 'ON' if value_json.awaiting_confirmation else 'OFF' }}",
+            "json_attr_t": self.state_topic,
+            "json_attr_tpl": "{{ (value_json.awaiting_confirmation or {}) | tojson }}"}
+        labels = {"prune": "Prune session (then Confirm)",
+                  "irrigate": "Water every plant (then Confirm)",
+                  "confirm": "Confirm the session"}
         for name in COMMANDS:
             if name == "tool":  # takes an argument: not a button
                 continue
-            cmps[f"cmd_{name}"] = {"p": "button", "name": name.capitalize(),
+            # a whole session starts only when Confirm follows (cmd/confirm)
+            cmps[f"cmd_{name}"] = {"p": "button", "name": labels.get(name, name.capitalize()),
                                    "cmd_t": f"{self.base}/cmd/{name}",
-                                   "pl_prs": "{}" if name in ("prune", "irrigate") else ""}
+                                   "pl_prs": '{"confirm": true}' if name in ("prune",
+                                                                          "irrigate") else ""}
         # the operator's answers to a cut that waits after failed servoing (cmd/correct)
         for key, label, payload in (("skip", "Skip the waiting cut", '{"skip": true}'),
                                     ("planned", "Cut the waiting cut as planned",

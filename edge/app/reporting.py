@@ -25,6 +25,8 @@ class Status:
     last_metrics: dict[str, Any] | None = None
     last_prune: dict[str, Any] | None = None
     last_dose: dict[str, Any] | None = None
+    # a session command waiting for cmd/confirm: {"command", "until"}
+    awaiting_confirmation: dict[str, Any] | None = None
 
 
 class Reporter:

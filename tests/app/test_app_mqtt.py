@@ -229,6 +229,25 @@ async def test_valve_on_a_gpio_mock_pin(make_app, probe: Probe) -> None:
     assert app.journal.rows("doses")[0]["dose_ml"] == 100.0
 
 
+async def test_home_assistants_session_button_waits_for_confirm(make_app, probe: Probe
+                                                                ) -> None:
+    """The discovery's buttons, pressed as Home Assistant sends them: the session waits,
+    the state says so, Confirm starts it."""
+    app = await make_app(local(31, 12))
+    await probe.wait_for("/availability", lambda m: m.payload == b"online")
+    cmps = app.mqtt.discovery()[1]["cmps"]
+    probe.command("irrigate", cmps["cmd_irrigate"]["pl_prs"])
+    await probe.wait_for("cmd/irrigate/result", result("irrigate", "waiting"))
+    waiting = await probe.wait_for("/state", lambda m: m.json()["awaiting_confirmation"])
+    assert waiting.json()["awaiting_confirmation"]["command"] == "irrigate"
+    assert app.journal.rows("doses") == []
+    probe.command("confirm", cmps["cmd_confirm"]["pl_prs"])
+    await probe.wait_for("cmd/confirm/result", result("confirm", "done"))
+    await probe.wait_for("cmd/irrigate/result", result("irrigate", "done"), timeout_s=30)
+    assert len(app.journal.rows("doses")) == 4
+    assert app.state_doc()["awaiting_confirmation"] is None
+
+
 async def test_a_scheduled_task_waits_for_a_commanded_one(make_app, probe: Probe) -> None:
     app = await make_app(local(31, 8, 59))
     await probe.wait_for("/availability", lambda m: m.payload == b"online")

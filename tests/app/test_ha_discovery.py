@@ -24,7 +24,8 @@ REQUIRED = {"sensor": {"state_topic"}, "binary_sensor": {"state_topic"},
 OPTIONAL = {
     "sensor": {"value_template", "unit_of_measurement", "device_class", "state_class",
                "json_attributes_topic", "json_attributes_template"},
-    "binary_sensor": {"value_template", "device_class"},
+    "binary_sensor": {"value_template", "device_class", "json_attributes_topic",
+                      "json_attributes_template"},
     "button": {"payload_press"},
     "image": {"content_type"},
 }
@@ -74,6 +75,10 @@ def test_the_entities_a_grower_looks_for():
     assert cmps["overhead"]["image_topic"] == bridge.image_topic
     assert cmps["cmd_correct_skip"]["pl_prs"] == '{"skip": true}'
     assert cmps["e_stopped"]["p"] == "binary_sensor"
+    # a button that starts a whole session asks for a confirmation: Confirm starts it
+    assert cmps["cmd_prune"]["pl_prs"] == cmps["cmd_irrigate"]["pl_prs"] == '{"confirm": true}'
+    assert cmps["cmd_confirm"]["cmd_t"] == f"{bridge.base}/cmd/confirm"
+    assert cmps["awaiting_confirmation"]["p"] == "binary_sensor"
 
 
 def test_the_overhead_image_fits_the_shipped_brokers_packets():

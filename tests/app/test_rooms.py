@@ -161,6 +161,38 @@ async def test_commands_are_validated_refused_or_dispatched(garden: Garden) -> N
     assert replies[-1][1]["status"] == "refused"  # nothing waits for a correction
 
 
+async def test_a_session_sent_to_be_confirmed_waits_for_confirm(garden: Garden) -> None:
+    target = Target(garden)
+    replies: list[tuple[str, dict[str, Any]]] = []
+    awaiting: list[dict[str, Any] | None] = []
+    handler = CommandHandler(target, lambda name, doc: replies.append((name, doc)),
+                             awaiting=awaiting.append, confirm_window_s=0.2)
+    handler.handle("confirm", b"")  # nothing waits
+    assert replies[-1][1]["status"] == "refused" and "nothing waits" in replies[-1][1]["reason"]
+    handler.handle("irrigate", b'{"plants": ["kale_1"], "confirm": true, "id": "w1"}')
+    assert replies[-1] == ("irrigate", {"command": "irrigate", "id": "w1", "status": "waiting",
+                                        "reason": replies[-1][1]["reason"]})
+    assert "cmd/confirm" in replies[-1][1]["reason"] and awaiting[-1]["command"] == "irrigate"
+    await asyncio.sleep(0.01)
+    assert target.calls == []  # nothing started yet
+    handler.handle("confirm", b"")
+    assert ("confirm", {"command": "confirm", "status": "done",
+                        "detail": {"confirmed": "irrigate"}}) in replies
+    await asyncio.sleep(0.01)
+    assert target.calls == ["irrigate 7 ['kale_1'] None"] and awaiting[-1] is None
+    assert replies[-1][1]["status"] == "done" and replies[-1][1]["id"] == "w1"
+    # an e-stop drops the waiting one; so does the window's end
+    handler.handle("prune", b'{"confirm": true}')
+    handler.handle("estop", b"")
+    handler.handle("confirm", b"")
+    assert replies[-1][1]["status"] == "refused" and awaiting[-1] is None
+    handler.handle("prune", b'{"confirm": true}')
+    await asyncio.sleep(0.3)
+    assert awaiting[-1] is None  # the state says nothing waits any more
+    handler.handle("confirm", b"")
+    assert replies[-1][1]["status"] == "refused"
+
+
 async def test_the_operator_answers_a_waiting_cut_or_it_times_out(garden: Garden) -> None:
     desk = OperatorDesk(garden)
     cut = PlannedPrune("kale_1", (30.0, 30.0), 10.0, (38.0, 30.0), 0.15, "test")
