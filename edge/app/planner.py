@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.garden.cuts import MIN_RADIUS_CM, CutEffect, prune_point
+from edge.garden.metrics import metrics_from_labels
 from edge.garden.policy import make_policy
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
@@ -80,10 +81,21 @@ def plan_session(state: GardenState, policy_name: str, params: ParameterSet,
     policy runs the simulator with the tool's `cut` effect, the heatmap model runs ONNX;
     call it in the worker)."""
     policy = make_policy(policy_name, params, cut)
-    decisions = policy.decide(state, None, np.random.default_rng([seed, state.day]))
+    shares = None
+    if sensing is not None and sensing.day == state.day:
+        shares = image_shares(sensing.labels, state)
+    decisions = policy.decide(state, None, np.random.default_rng([seed, state.day]),
+                              shares=shares)
     planned = (plan_one(state, d.plant_id, d.rate, d.reason, history=history,
                         sensing=sensing, model=model) for d in decisions)
     return [p for p in planned if p is not None]
+
+
+def image_shares(labels: np.ndarray, state: GardenState) -> dict[str, float] | None:
+    """Each type's share of the canopy in the day's label map (None without a canopy)."""
+    per_type = metrics_from_labels(labels, state.placement.type_names).per_type
+    canopy = sum(per_type.values())
+    return {t: c / canopy for t, c in per_type.items()} if canopy > 0 else None
 
 
 def perceived_point(state: GardenState, plant_id: str, history: list[GardenState],

@@ -10,7 +10,7 @@ and coverage a few days later.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,7 +81,11 @@ class Policy:
     name: str = "none"
 
     def decide(self, state: GardenState, sim: GardenSimulator | None = None,
-               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+               rng: np.random.Generator | None = None, *,
+               shares: Mapping[str, float] | None = None) -> list[PruneDecision]:
+        """The cuts of prune day `state.day`. `shares`: each type's share of the canopy as
+        measured elsewhere (the overhead image), used for the over-representation test in
+        place of the disks' own."""
         return []
 
 
@@ -91,9 +95,10 @@ class AnalyticPolicy(Policy):
     config: AnalyticConfig = field(default_factory=AnalyticConfig)
 
     def decide(self, state: GardenState, sim: GardenSimulator | None = None,
-               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+               rng: np.random.Generator | None = None, *,
+               shares: Mapping[str, float] | None = None) -> list[PruneDecision]:
         return select_prunes(state, self.config.prune_rate, self.config,
-                             rng or np.random.default_rng(state.day))
+                             rng or np.random.default_rng(state.day), shares=shares)
 
 
 @dataclass
@@ -113,7 +118,8 @@ class SearchPolicy(Policy):
         return w1, 1.0 - w1
 
     def decide(self, state: GardenState, sim: GardenSimulator | None = None,
-               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+               rng: np.random.Generator | None = None, *,
+               shares: Mapping[str, float] | None = None) -> list[PruneDecision]:
         rng = rng or np.random.default_rng(state.day)
         if sim is None:
             if self.params is None:
@@ -123,7 +129,8 @@ class SearchPolicy(Policy):
         best: tuple[float, list[PruneDecision]] | None = None
         seed = int(rng.integers(1 << 31))
         for rate in self.rates:
-            decisions = select_prunes(state, rate, self.config, np.random.default_rng(seed))
+            decisions = select_prunes(state, rate, self.config, np.random.default_rng(seed),
+                                      shares=shares)
             trial = sim.copy()
             for d in decisions:
                 cut_plant(trial, d.plant_id, d.rate, self.cut)
@@ -153,11 +160,17 @@ def over_represented(state: GardenState, owner: np.ndarray, threshold: float
 
 
 def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
-                  rng: np.random.Generator) -> list[PruneDecision]:
-    """The analytic selection: plants of over-represented types owning their sector's window."""
+                  rng: np.random.Generator, *, shares: Mapping[str, float] | None = None
+                  ) -> list[PruneDecision]:
+    """The analytic selection: plants of over-represented types owning their sector's
+    window (over-represented by `shares` when given, else by the disks' canopy)."""
     owner = owner_map(state)
     plants = state.plants
-    _, shares, over = over_represented(state, owner, config.share_threshold)
+    _, disk_shares, over = over_represented(state, owner, config.share_threshold)
+    if shares is not None:
+        over = {t for t, share in shares.items() if share > config.share_threshold}
+    else:
+        shares = disk_shares
     if not over:
         return []
     rows, cols = owner.shape
@@ -199,12 +212,15 @@ class AlphaGardenAnalyticPolicy(Policy):
     config: AnalyticConfig = field(default_factory=AnalyticConfig)
 
     def decide(self, state: GardenState, sim: GardenSimulator | None = None,
-               rng: np.random.Generator | None = None) -> list[PruneDecision]:
+               rng: np.random.Generator | None = None, *,
+               shares: Mapping[str, float] | None = None) -> list[PruneDecision]:
         rng = rng or np.random.default_rng(state.day)
         # the simulator's own canopy when there is one (seeds cover their cell there)
         owner = sim.last_owner if sim is not None else owner_map(state)
         plants = state.plants
         labels, _, over = over_represented(state, owner, self.config.share_threshold)
+        if shares is not None:
+            over = {t for t, share in shares.items() if share > self.config.share_threshold}
         if not over:
             return []
         rows, cols = owner.shape

@@ -31,6 +31,44 @@ def test_analytic_prunes_the_over_represented_type_with_a_reason():
     assert "kale holds" in decisions[0].reason and "over 17%" in decisions[0].reason
 
 
+def test_over_representation_is_judged_on_the_measured_shares_when_given():
+    """The disks say kale holds most of the canopy; the overhead image, whose diversity is
+    the goal, says it holds 10 %: nothing is cut. And the other way round."""
+    from edge.garden.policy import AlphaGardenAnalyticPolicy
+    from edge.garden.types import plant_catalog
+
+    state = _dominated_state()
+    seen = dict.fromkeys(plant_catalog().names, 0.1)  # ten types, none over 17 %
+    for policy in (AnalyticPolicy(), AlphaGardenAnalyticPolicy()):
+        rng = np.random.default_rng(0)
+        assert policy.decide(state, rng=rng, shares=seen) == [], policy
+        assert policy.decide(state, rng=rng), policy  # by the disks: kale is cut
+    decisions = AnalyticPolicy().decide(state, rng=np.random.default_rng(0),
+                                        shares={**seen, "kale": 0.5})
+    assert [d.plant_id for d in decisions] == ["big"] and "kale holds 50%" in \
+        decisions[0].reason
+
+
+def test_the_planner_passes_the_days_label_map_shares_to_the_policy():
+    from edge.app.planner import Sensing, image_shares, plan_session
+    from edge.garden.types import plant_catalog
+
+    state = _dominated_state()
+    labels = np.zeros((80, 80), np.uint8)  # 1 px per cm: kale a small patch in the image
+    labels[15:25, 15:25] = plant_catalog().label_id("kale")
+    labels[40:80, 40:80] = plant_catalog().label_id("sorrel")
+    labels[0:30, 40:80] = plant_catalog().label_id("cilantro")
+    shares = image_shares(labels, state)
+    assert shares is not None and shares["kale"] < 0.17 < shares["sorrel"]
+    image = np.zeros((80, 80, 3), np.uint8)
+    seen = Sensing(state.day, image, labels, (1.0, 1.0))
+    params = load_parameter_set("calibrated")
+    assert "big" not in {p.plant for p in plan_session(state, "analytic", params,
+                                                       sensing=seen)}
+    # without the day's image the disks decide: kale's disk holds most of the canopy
+    assert "big" in {p.plant for p in plan_session(state, "analytic", params)}
+
+
 def test_none_prunes_nothing_and_unknown_policy_is_refused():
     assert make_policy("none").decide(_dominated_state()) == []
     try:
