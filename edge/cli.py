@@ -24,6 +24,7 @@ REGISTRARS: dict[str, tuple[str, ...]] = {
     "edge.tracking.cli": ("track",),
     "edge.perception.cli": ("segment",),
     "edge.app.cli": ("run", "demo", "check-config", "commission", "report", "journal"),
+    "edge.farm.cli": ("farm",),
 }
 
 

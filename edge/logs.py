@@ -44,8 +44,10 @@ def configure(level: int, environ: Mapping[str, str] | None = None) -> None:
 
 
 def event_line(doc: Mapping[str, Any]) -> str:
-    """An event document as one line: `type: key=value ...` (values as compact JSON)."""
-    fields = " ".join(f"{k}={_value(v)}" for k, v in doc.items() if k != "type")
+    """An event document as one line: `type: key=value ...` (values as compact JSON; the
+    event's id, a key for machines, is left out)."""
+    fields = " ".join(f"{k}={_value(v)}" for k, v in doc.items()
+                      if k not in ("type", "event_id"))
     return f"{doc.get('type', 'event')}: {fields}" if fields else str(doc.get("type", "event"))
 
 

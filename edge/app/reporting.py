@@ -4,6 +4,7 @@ happened (MQTT and in-process listeners), and errors (journaled, published)."""
 from __future__ import annotations
 
 import logging
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -50,8 +51,9 @@ class Reporter:
 
     def event(self, event_type: str, **fields: Any) -> None:
         """One event: logged, published, given to every listener."""
+        # event_id: the event's own idempotency key (a farm's store keeps each once)
         doc = {"type": event_type, "cycle": self.cycle, "at": self.clock.now().isoformat(),
-               **fields}
+               "event_id": uuid.uuid4().hex, **fields}
         level = event_level(doc)
         if log.isEnabledFor(level):  # the line is built only when it is written
             log.log(level, "%s", event_line(doc))

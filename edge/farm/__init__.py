@@ -1,0 +1,1 @@
+"""The farm: many beds' gardens gathered from a central MQTT broker into PostgreSQL."""

@@ -1,0 +1,248 @@
+"""The farm's store: every bed's events, states, prunes and doses in PostgreSQL.
+
+Each row is keyed by the idempotency key its garden gave it, so a replayed message, a
+message the bridge delivered twice, or a second ingester writes nothing twice:
+
+    events      (bed, event_id, at)      every event document as published
+    states      (bed, cycle, day)        the day's coverage, diversity and shares (the
+                                         latest estimate of the day wins)
+    prunes      (bed, action_key)        each cut, by the journal's key
+                                         (c<cycle>/d<day>/<plant>/prune)
+    doses       (bed, action_key)        each dose, by the journal's key
+    beds        (bed)                    the retained state document and availability
+
+Schema migrations are numbered and applied in order, each in its own transaction, and
+recorded in `schema_migrations`; a store is migrated before it is written. With the
+TimescaleDB extension available, `events` becomes a hypertable on its time.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+MIGRATIONS: tuple[tuple[int, str, str], ...] = (
+    (1, "beds, events, states, prunes and doses", """
+CREATE TABLE beds (
+    bed TEXT PRIMARY KEY,
+    state JSONB,
+    availability TEXT,
+    updated_at TIMESTAMPTZ NOT NULL DEFAULT now());
+CREATE TABLE events (
+    bed TEXT NOT NULL,
+    event_id TEXT NOT NULL,
+    at TIMESTAMPTZ NOT NULL,
+    type TEXT NOT NULL,
+    cycle INTEGER,
+    day INTEGER,
+    doc JSONB NOT NULL,
+    received_at TIMESTAMPTZ NOT NULL DEFAULT now(),
+    PRIMARY KEY (bed, event_id, at));
+CREATE INDEX events_bed_type ON events (bed, type, cycle, day);
+CREATE TABLE states (
+    bed TEXT NOT NULL,
+    cycle INTEGER NOT NULL,
+    day INTEGER NOT NULL,
+    coverage DOUBLE PRECISION NOT NULL,
+    diversity DOUBLE PRECISION NOT NULL,
+    normalised JSONB NOT NULL,
+    at TIMESTAMPTZ NOT NULL,
+    PRIMARY KEY (bed, cycle, day));
+CREATE TABLE prunes (
+    bed TEXT NOT NULL,
+    action_key TEXT NOT NULL,
+    cycle INTEGER NOT NULL,
+    day INTEGER NOT NULL,
+    plant TEXT NOT NULL,
+    tool TEXT,
+    leaf_gone BOOLEAN,
+    at TIMESTAMPTZ NOT NULL,
+    doc JSONB NOT NULL,
+    PRIMARY KEY (bed, action_key));
+CREATE TABLE doses (
+    bed TEXT NOT NULL,
+    action_key TEXT NOT NULL,
+    cycle INTEGER NOT NULL,
+    day INTEGER NOT NULL,
+    plant TEXT NOT NULL,
+    dose_ml DOUBLE PRECISION NOT NULL,
+    at TIMESTAMPTZ NOT NULL,
+    PRIMARY KEY (bed, action_key));
+"""),
+    (2, "the time of the last message from each bed", """
+ALTER TABLE beds ADD COLUMN last_message_at TIMESTAMPTZ;
+"""),
+)
+TIMESCALE = ("SELECT create_hypertable('events', 'at', if_not_exists => TRUE, "
+             "migrate_data => TRUE)")
+
+
+class StoreError(RuntimeError):
+    """The store cannot be used (the message says why)."""
+
+
+def migrate(conn: Any) -> list[int]:
+    """Apply the migrations not yet applied, in order; the versions applied now. Two
+    ingesters starting at once take turns (an advisory lock)."""
+    applied_now = []
+    with conn.transaction():
+        conn.execute("SELECT pg_advisory_xact_lock(7700021)")
+        conn.execute("CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY "
+                     "KEY, description TEXT NOT NULL, applied_at TIMESTAMPTZ NOT NULL "
+                     "DEFAULT now())")
+        done = {row[0] for row in conn.execute("SELECT version FROM schema_migrations")}
+        newest = max((v for v, _, _ in MIGRATIONS), default=0)
+        if done and max(done) > newest:
+            raise StoreError(f"the store is at schema {max(done)}, newer than this "
+                             f"polyprune's {newest}: upgrade polyprune")
+        for version, description, sql in MIGRATIONS:
+            if version in done:
+                continue
+            conn.execute(sql)
+            conn.execute("INSERT INTO schema_migrations (version, description) VALUES "
+                         "(%s, %s)", (version, description))
+            applied_now.append(version)
+        if 1 in applied_now and timescale_available(conn):
+            conn.execute("CREATE EXTENSION IF NOT EXISTS timescaledb")
+            conn.execute(TIMESCALE)
+    return applied_now
+
+
+def timescale_available(conn: Any) -> bool:
+    """Whether the server offers the TimescaleDB extension."""
+    row = conn.execute("SELECT 1 FROM pg_available_extensions WHERE name = 'timescaledb'"
+                       ).fetchone()
+    return row is not None
+
+
+def schema_version(conn: Any) -> int:
+    """The newest migration applied (0 for an empty store)."""
+    row = conn.execute("SELECT to_regclass('schema_migrations')").fetchone()
+    if row is None or row[0] is None:
+        return 0
+    found = conn.execute("SELECT max(version) FROM schema_migrations").fetchone()
+    return int(found[0] or 0)
+
+
+@dataclass(frozen=True)
+class Message:
+    """One message as the central broker gave it: topic, payload, retained or not."""
+
+    topic: str
+    payload: bytes
+    retain: bool = False
+
+
+def bed_of(topic: str, prefix: str = "polyprune") -> tuple[str, str] | None:
+    """(bed, what) of a garden topic `prefix/<bed>/<what...>`, None for another topic."""
+    parts = topic.split("/")
+    if len(parts) < 3 or parts[0] != prefix or not parts[1]:
+        return None
+    return parts[1], "/".join(parts[2:])
+
+
+@dataclass
+class Rows:
+    """What a batch of messages writes, table by table."""
+
+    events: list[tuple[Any, ...]]
+    states: list[tuple[Any, ...]]
+    prunes: list[tuple[Any, ...]]
+    doses: list[tuple[Any, ...]]
+    beds: list[tuple[Any, ...]]
+    refused: list[str]
+
+    @classmethod
+    def empty(cls) -> Rows:
+        return cls([], [], [], [], [], [])
+
+
+def _event_key(doc: Mapping[str, Any], payload: bytes) -> str:
+    """The event's own id, or (a garden before ids) the hash of its payload."""
+    if isinstance(doc.get("event_id"), str) and doc["event_id"]:
+        return str(doc["event_id"])
+    import hashlib
+
+    return "sha256:" + hashlib.sha256(payload).hexdigest()
+
+
+def rows_of(messages: Iterable[Message], prefix: str = "polyprune") -> Rows:
+    """The rows `messages` write; a malformed one is named in `refused`, never written."""
+    out = Rows.empty()
+    for message in messages:
+        found = bed_of(message.topic, prefix)
+        if found is None:
+            continue
+        bed, what = found
+        if what == "availability":
+            out.beds.append((bed, None, message.payload.decode("utf-8", "replace")[:32]))
+            continue
+        if what not in ("event", "state"):
+            continue
+        try:
+            doc = json.loads(message.payload)
+            if not isinstance(doc, dict):
+                raise ValueError("not a JSON object")
+            if what == "state":
+                out.beds.append((bed, json.dumps(doc), None))
+                continue
+            kind, at = str(doc["type"]), str(doc["at"])
+        except (ValueError, KeyError, UnicodeDecodeError) as exc:
+            out.refused.append(f"{message.topic}: {type(exc).__name__}: {exc}")
+            continue
+        day = doc.get("day") if isinstance(doc.get("day"), int) else None
+        cycle = doc.get("cycle") if isinstance(doc.get("cycle"), int) else None
+        out.events.append((bed, _event_key(doc, message.payload), at, kind, cycle, day,
+                           json.dumps(doc)))
+        key = doc.get("key")
+        if kind == "state estimated" and cycle is not None and day is not None:
+            out.states.append((bed, cycle, day, float(doc["coverage"]),
+                               float(doc["diversity"]),
+                               json.dumps(doc.get("normalised") or {}), at))
+        elif kind == "pruned" and isinstance(key, str) and cycle is not None and day is not None:
+            out.prunes.append((bed, key, cycle, day, str(doc.get("plant")), doc.get("tool"),
+                               doc.get("leaf_gone"), at, json.dumps(doc)))
+        elif kind == "irrigated" and isinstance(key, str) and cycle is not None \
+                and day is not None:
+            out.doses.append((bed, key, cycle, day, str(doc.get("plant")),
+                              float(doc.get("dose_ml") or 0.0), at))
+    return out
+
+
+_WRITES = {
+    "events": "INSERT INTO events (bed, event_id, at, type, cycle, day, doc) VALUES "
+              "(%s, %s, %s, %s, %s, %s, %s) ON CONFLICT DO NOTHING",
+    "states": "INSERT INTO states VALUES (%s, %s, %s, %s, %s, %s, %s) "
+              "ON CONFLICT (bed, cycle, day) DO UPDATE SET coverage = excluded.coverage, "
+              "diversity = excluded.diversity, normalised = excluded.normalised, "
+              "at = excluded.at WHERE states.at < excluded.at",
+    "prunes": "INSERT INTO prunes VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s) "
+              "ON CONFLICT DO NOTHING",
+    "doses": "INSERT INTO doses VALUES (%s, %s, %s, %s, %s, %s, %s) ON CONFLICT DO NOTHING",
+}
+
+
+def write(conn: Any, rows: Rows) -> int:
+    """Write `rows` in one transaction; how many rows were new."""
+    new = 0
+    with conn.transaction(), conn.cursor() as cur:
+        for table, sql in _WRITES.items():
+            batch: Sequence[tuple[Any, ...]] = getattr(rows, table)
+            if batch:
+                cur.executemany(sql, batch)
+                new += max(cur.rowcount, 0)
+        for bed, state, availability in rows.beds:
+            cur.execute(
+                "INSERT INTO beds (bed, state, availability, last_message_at) VALUES "
+                "(%s, %s, %s, now()) ON CONFLICT (bed) DO UPDATE SET "
+                "state = COALESCE(excluded.state, beds.state), "
+                "availability = COALESCE(excluded.availability, beds.availability), "
+                "updated_at = now(), last_message_at = now()", (bed, state, availability))
+        beds = {row[0] for table in ("events", "states", "prunes", "doses")
+                for row in getattr(rows, table)} - {row[0] for row in rows.beds}
+        for bed in sorted(beds):
+            cur.execute("INSERT INTO beds (bed, last_message_at) VALUES (%s, now()) "
+                        "ON CONFLICT (bed) DO UPDATE SET last_message_at = now()", (bed,))
+    return new

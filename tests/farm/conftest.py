@@ -1,0 +1,185 @@
+"""A real PostgreSQL server and real mosquitto brokers for the farm's tests.
+
+PostgreSQL comes from Debian's packages (`tools/dev test` installs `postgresql`); the
+tests start their own server in a private folder on a free port, and skip with the
+reason only when its programs cannot be found. The farm's central broker runs the
+shipped `deploy/farm/central.conf` and `central.acl` with a TLS certificate made here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import getpass
+import glob
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from tests.app.conftest import MOSQUITTO, free_port
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "farm"
+
+
+def _pg_bin(name: str) -> str | None:
+    found = shutil.which(name)
+    if found:
+        return found
+    candidates = sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}"))
+    return candidates[-1] if candidates else None
+
+
+@dataclass
+class PostgresServer:
+    """A PostgreSQL server on 127.0.0.1:`port` (trust authentication, user postgres)."""
+
+    port: int
+    folder: Path
+    as_user: list[str]
+    pg_ctl: str
+
+    def dsn(self, dbname: str = "postgres") -> str:
+        return f"host=127.0.0.1 port={self.port} user=postgres dbname={dbname}"
+
+    def stop(self) -> None:
+        subprocess.run([*self.as_user, self.pg_ctl, "-D", str(self.folder / "data"), "-m",
+                        "fast", "-w", "stop"], capture_output=True, timeout=60)
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresServer]:
+    """One PostgreSQL server for the session."""
+    initdb, pg_ctl = _pg_bin("initdb"), _pg_bin("pg_ctl")
+    if initdb is None or pg_ctl is None:
+        pytest.skip("PostgreSQL's server programs (Debian's postgresql package: initdb, "
+                    "pg_ctl) are not installed and `tools/dev test` could not install them")
+    folder = Path(tempfile.mkdtemp(prefix="polyprune-pg-"))
+    as_user: list[str] = []
+    if os.geteuid() == 0:  # PostgreSQL refuses to run as root: as its own account
+        runuser = shutil.which("runuser")
+        if runuser is None:
+            pytest.skip("running as root without runuser: cannot start PostgreSQL")
+        shutil.chown(folder, "postgres")
+        as_user = [runuser, "-u", "postgres", "--"]
+    os.chmod(folder, 0o700)
+    data = folder / "data"
+    done = subprocess.run([*as_user, initdb, "-D", str(data), "-U", "postgres",
+                           "--auth=trust", "-E", "UTF8", "--no-instructions"],
+                          capture_output=True, text=True, timeout=120)
+    if done.returncode != 0:
+        pytest.fail(f"initdb failed: {done.stderr.strip()}")
+    port = free_port()
+    options = f"-c port={port} -c listen_addresses=127.0.0.1 " \
+              f"-c unix_socket_directories={folder} -c fsync=off"
+    started = subprocess.run([*as_user, pg_ctl, "-D", str(data), "-o", options, "-l",
+                              str(folder / "log"), "-w", "-t", "60", "start"],
+                             capture_output=True, text=True, timeout=90)
+    if started.returncode != 0:
+        log = (folder / "log").read_text() if (folder / "log").exists() else ""
+        pytest.fail(f"PostgreSQL did not start: {started.stderr.strip()} {log[-500:]}")
+    server = PostgresServer(port, folder, as_user, pg_ctl)
+    yield server
+    server.stop()
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture
+def farm_db(postgres: PostgresServer, request: pytest.FixtureRequest) -> str:
+    """A fresh, empty database for one test; its DSN."""
+    import psycopg
+
+    name = "t_" + "".join(c if c.isalnum() else "_" for c in request.node.name)[:50].lower()
+    with psycopg.connect(postgres.dsn(), autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}"')
+        conn.execute(f'CREATE DATABASE "{name}"')
+    return postgres.dsn(name)
+
+
+def make_certificate(folder: Path) -> tuple[Path, Path, Path]:
+    """A CA and a server certificate for 127.0.0.1 (openssl); (ca, cert, key)."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        pytest.skip("openssl is not installed: cannot make the TLS certificate")
+    ca_key, ca, key, csr, cert = (folder / n for n in ("ca.key", "ca.crt", "farm.key",
+                                                       "farm.csr", "farm.crt"))
+    ext = folder / "san.ext"
+    ext.write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    for args in (
+        ["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", ca_key, "-out", ca,
+         "-days", "2", "-subj", "/CN=polyprune test farm CA"],
+        ["req", "-newkey", "rsa:2048", "-nodes", "-keyout", key, "-out", csr, "-subj",
+         "/CN=127.0.0.1"],
+        ["x509", "-req", "-in", csr, "-CA", ca, "-CAkey", ca_key, "-CAcreateserial",
+         "-out", cert, "-days", "2", "-extfile", ext],
+    ):
+        subprocess.run([openssl, *map(str, args)], check=True, capture_output=True)
+    return ca, cert, key
+
+
+class CentralBroker:
+    """The farm's central mosquitto: the shipped central.conf and central.acl, on a free
+    TLS port of 127.0.0.1, with a password file holding `accounts`."""
+
+    def __init__(self, folder: Path, accounts: dict[str, str]) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        self.port = free_port()
+        self.ca, cert, key = make_certificate(folder)
+        passwd = folder / "farm.passwd"
+        passwd.touch()
+        for user, password in accounts.items():
+            subprocess.run(["mosquitto_passwd", "-b", str(passwd), user, password],
+                           check=True, capture_output=True)
+        acl = folder / "farm.acl"
+        shutil.copy(DEPLOY / "central.acl", acl)
+        text = (DEPLOY / "central.conf").read_text()
+        for old, new in (("/etc/mosquitto/farm.passwd", str(passwd)),
+                         ("/etc/mosquitto/farm.acl", str(acl)),
+                         ("/var/lib/mosquitto/", f"{folder}/"),
+                         ("listener 8883", f"listener {self.port} 127.0.0.1"),
+                         ("/etc/mosquitto/certs/farm.crt", str(cert)),
+                         ("/etc/mosquitto/certs/farm.key", str(key))):
+            assert old in text, old
+            text = text.replace(old, new)
+        self.conf = folder / "central.conf"
+        self.conf.write_text(f"user {getpass.getuser()}\nlog_dest stderr\n{text}")
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen([MOSQUITTO, "-c", str(self.conf)],
+                                     stdout=subprocess.DEVNULL,
+                                     stderr=open(self.folder / "log", "ab"))  # noqa: SIM115
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError("the central broker exited: "
+                                   + (self.folder / "log").read_text()[-800:])
+            with contextlib.suppress(OSError), socket.create_connection(
+                    ("127.0.0.1", self.port), timeout=0.2):
+                return
+            time.sleep(0.02)
+        raise RuntimeError("the central broker did not start")
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            self.proc.terminate()
+            self.proc.wait(10)
+            self.proc = None
+
+
+def bridge_block(bed: str, central: CentralBroker, password: str) -> str:
+    """The shipped deploy/farm/bridge.conf for `bed`, pointed at `central`."""
+    text = (DEPLOY / "bridge.conf").read_text()
+    for old, new in (("@BED@", bed), ("@FARM_HOST@", "127.0.0.1"),
+                     ("@FARM_PORT@", str(central.port)), ("@PASSWORD@", password),
+                     ("/etc/polyprune/farm-ca.crt", str(central.ca))):
+        assert old in text, old
+        text = text.replace(old, new)
+    return text
