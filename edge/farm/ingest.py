@@ -48,7 +48,8 @@ class IngestOptions:
     batch_max: int = 500
     batch_wait_s: float = 0.05
     retry_s: float = 2.0
-    on_commit: Callable[[int, int], None] | None = field(default=None, repr=False)
+    # told each committed batch's messages and how many new rows they wrote
+    on_commit: Callable[[list[Message], int], None] | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -193,4 +194,4 @@ class Ingester:
         self.stats.refused += len(rows.refused)
         self.stats.batches += 1
         if self.options.on_commit is not None:
-            self.options.on_commit(len(batch), new)
+            self.options.on_commit([m for _, _, m in batch], new)

@@ -10,84 +10,30 @@ from __future__ import annotations
 
 import contextlib
 import getpass
-import glob
-import os
 import shutil
 import socket
 import subprocess
-import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from tests.app.conftest import MOSQUITTO, free_port
+from tools.pg_server import PostgresServer, PostgresUnavailable, start_postgres
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "farm"
-
-
-def _pg_bin(name: str) -> str | None:
-    found = shutil.which(name)
-    if found:
-        return found
-    candidates = sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}"))
-    return candidates[-1] if candidates else None
-
-
-@dataclass
-class PostgresServer:
-    """A PostgreSQL server on 127.0.0.1:`port` (trust authentication, user postgres)."""
-
-    port: int
-    folder: Path
-    as_user: list[str]
-    pg_ctl: str
-
-    def dsn(self, dbname: str = "postgres") -> str:
-        return f"host=127.0.0.1 port={self.port} user=postgres dbname={dbname}"
-
-    def stop(self) -> None:
-        subprocess.run([*self.as_user, self.pg_ctl, "-D", str(self.folder / "data"), "-m",
-                        "fast", "-w", "stop"], capture_output=True, timeout=60)
 
 
 @pytest.fixture(scope="session")
 def postgres() -> Iterator[PostgresServer]:
     """One PostgreSQL server for the session."""
-    initdb, pg_ctl = _pg_bin("initdb"), _pg_bin("pg_ctl")
-    if initdb is None or pg_ctl is None:
-        pytest.skip("PostgreSQL's server programs (Debian's postgresql package: initdb, "
-                    "pg_ctl) are not installed and `tools/dev test` could not install them")
-    folder = Path(tempfile.mkdtemp(prefix="polyprune-pg-"))
-    as_user: list[str] = []
-    if os.geteuid() == 0:  # PostgreSQL refuses to run as root: as its own account
-        runuser = shutil.which("runuser")
-        if runuser is None:
-            pytest.skip("running as root without runuser: cannot start PostgreSQL")
-        shutil.chown(folder, "postgres")
-        as_user = [runuser, "-u", "postgres", "--"]
-    os.chmod(folder, 0o700)
-    data = folder / "data"
-    done = subprocess.run([*as_user, initdb, "-D", str(data), "-U", "postgres",
-                           "--auth=trust", "-E", "UTF8", "--no-instructions"],
-                          capture_output=True, text=True, timeout=120)
-    if done.returncode != 0:
-        pytest.fail(f"initdb failed: {done.stderr.strip()}")
-    port = free_port()
-    options = f"-c port={port} -c listen_addresses=127.0.0.1 " \
-              f"-c unix_socket_directories={folder} -c fsync=off"
-    started = subprocess.run([*as_user, pg_ctl, "-D", str(data), "-o", options, "-l",
-                              str(folder / "log"), "-w", "-t", "60", "start"],
-                             capture_output=True, text=True, timeout=90)
-    if started.returncode != 0:
-        log = (folder / "log").read_text() if (folder / "log").exists() else ""
-        pytest.fail(f"PostgreSQL did not start: {started.stderr.strip()} {log[-500:]}")
-    server = PostgresServer(port, folder, as_user, pg_ctl)
+    try:
+        server = start_postgres()
+    except PostgresUnavailable as exc:
+        pytest.skip(f"{exc}, and `tools/dev test` could not install them")
     yield server
     server.stop()
-    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture
