@@ -89,8 +89,10 @@ def start_mosquitto(folder: Path) -> tuple[subprocess.Popen[bytes], int]:
 
 
 def publish(port: int, beds: list[str], days: int, sent: dict[str, float],
-            lock: threading.Lock) -> int:
-    """Publish every day of `beds` (day by day, bed by bed); the messages sent."""
+            lock: threading.Lock, rate_per_s: float | None = None,
+            first_day: int = 1) -> int:
+    """Publish days `first_day`..`days` of `beds` (day by day, bed by bed), as fast as
+    the broker takes them or at `rate_per_s`; the messages sent."""
     client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"bench-{uuid.uuid4().hex}")
     client.max_inflight_messages_set(200)
     client.max_queued_messages_set(0)
@@ -98,9 +100,14 @@ def publish(port: int, beds: list[str], days: int, sent: dict[str, float],
     client.loop_start()
     count = 0
     last = None
-    for day in range(1, days + 1):
+    start = time.perf_counter()
+    for day in range(first_day, days + 1):
         for bed in beds:
             for topic, doc, retain in day_messages(bed, day):
+                if rate_per_s is not None:  # paced: a live farm's steady flow
+                    wait = start + count / rate_per_s - time.perf_counter()
+                    if wait > 0:
+                        time.sleep(wait)
                 if "event_id" in doc:
                     with lock:
                         sent[doc["event_id"]] = time.perf_counter()
@@ -119,6 +126,9 @@ def main() -> int:
     parser.add_argument("--days", type=int, default=60)
     parser.add_argument("--publishers", type=int, default=4)
     parser.add_argument("--db", help="an existing store (default: a private server)")
+    parser.add_argument("--steady-rate", type=float, default=500.0,
+                        help="then one more day of every bed at this many messages/s, "
+                             "for the lag of a steady flow (default 500)")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="polyprune-bench-farm-"))
     server = None
@@ -172,6 +182,19 @@ def main() -> int:
                   file=sys.stderr)
             return 1
         total_s = last_commit[0] - t0
+        burst_lags, burst_rows, burst_batches = sorted(lags), totals["rows"], \
+            ingester.stats.batches
+        lags.clear()
+        # a steady flow below the ingest rate: the lag a live farm sees
+        steady = args.beds * len(day_messages("x", args.days + 1))
+        expected += steady
+        done.clear()
+        steady_t0 = time.perf_counter()
+        publish(port, beds, args.days + 1, sent, lock, args.steady_rate, args.days + 1)
+        if not done.wait(120):
+            print("the steady phase was not committed", file=sys.stderr)
+            return 1
+        steady_s = time.perf_counter() - steady_t0
         import psycopg
 
         with psycopg.connect(dsn) as conn:
@@ -188,14 +211,19 @@ def main() -> int:
             server.stop()
         shutil.rmtree(folder, ignore_errors=True)
     lags.sort()
+    expected -= steady
     print(f"{args.beds} beds x {args.days} days: {expected} messages published in "
           f"{published_s:.1f} s ({expected / published_s:.0f}/s, {args.publishers} "
           f"publishers); all committed after {total_s:.1f} s")
-    print(f"ingest: {expected / total_s:.0f} messages/s, {totals['rows'] / total_s:.0f} "
-          f"rows/s ({totals['rows']} rows: " + ", ".join(f"{k} {v}" for k, v in rows.items())
-          + f"), {ingester.stats.batches} transactions")
-    print(f"end-to-end lag (publish -> commit): median {statistics.median(lags):.2f} s, "
-          f"p95 {lags[int(0.95 * (len(lags) - 1))]:.2f} s, worst {lags[-1]:.2f} s")
+    print(f"ingest: {expected / total_s:.0f} messages/s, {burst_rows / total_s:.0f} "
+          f"rows/s ({burst_rows} rows in {burst_batches} transactions; the store after the "
+          "steady day: " + ", ".join(f"{k} {v}" for k, v in rows.items()) + ")")
+    for what, found in (("replayed at speed (a backlog builds)", burst_lags),
+                        (f"steady {args.steady_rate:.0f} messages/s ({steady} messages in "
+                         f"{steady_s:.1f} s)", lags)):
+        print(f"end-to-end lag (publish call -> commit), {what}: median "
+              f"{statistics.median(found):.3f} s, p95 {found[int(0.95 * (len(found) - 1))]:.3f}"
+              f" s, worst {found[-1]:.3f} s")
     print(f"store: {size / 2**20:.1f} MiB, {size / args.beds / 2**10:.0f} KiB per bed and "
           f"{args.days}-day cycle")
     return 0

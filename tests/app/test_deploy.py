@@ -165,3 +165,20 @@ def test_mosquitto_acl_lets_only_the_operator_command(tmp_path: Path) -> None:
             c.stop()
         broker.terminate()
         broker.wait(10)
+
+
+@pytest.mark.skipif(SYSTEMD_ANALYZE is None, reason="systemd-analyze is not installed")
+def test_the_farm_ingest_unit_verifies_and_is_hardened(tmp_path: Path) -> None:
+    text = (DEPLOY / "farm" / "polyprune-farm-ingest.service").read_text()
+    binary = ROOT / ".venv" / "bin" / "polyprune"
+    if not binary.exists():
+        pytest.skip(f"no {binary} to stand for {INSTALLED}")
+    unit = tmp_path / "polyprune-farm-ingest.service"
+    unit.write_text(text.replace(INSTALLED, str(binary)))
+    proc = subprocess.run([SYSTEMD_ANALYZE, "verify", str(unit)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout == "" and proc.stderr == "", proc.stderr
+    proc = subprocess.run([SYSTEMD_ANALYZE, "security", "--offline=yes", str(unit)],
+                          capture_output=True, text=True, timeout=60)
+    found = re.search(r"Overall exposure level for \S+: ([0-9.]+) (\w+)", proc.stdout)
+    assert found and float(found.group(1)) <= 2.5, proc.stdout[-500:]
