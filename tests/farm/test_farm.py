@@ -212,11 +212,14 @@ def test_malformed_messages_are_refused_and_the_rest_written(farm_db: str) -> No
                 Message("polyprune/b1/event", json.dumps(event).encode()),
                 Message("polyprune/b1/event", json.dumps(event).encode()),  # a duplicate
                 Message("other/b1/event", b"{}")]
+    old_garden = json.dumps({"type": "captured", "cycle": 1, "day": 3,  # no event_id yet
+                             "at": "2026-05-03T17:00:00+00:00"}).encode()
+    messages += [Message("polyprune/b1/event", old_garden)] * 2  # keyed by its payload
     rows = rows_of(messages)
     assert len(rows.refused) == 2 and "JSONDecodeError" in rows.refused[0]
     with psycopg.connect(farm_db, autocommit=True) as conn:
         migrate(conn)
-        assert write(conn, rows) == 2  # one event, one dose; the duplicate is nothing
+        assert write(conn, rows) == 3  # two events, one dose; the duplicates are nothing
         assert write(conn, rows) == 0
         dose = conn.execute("SELECT action_key, dose_ml FROM doses").fetchall()
     assert dose == [("c1/d3/kale_1/irrigate", 200.0)]
