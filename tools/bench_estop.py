@@ -97,10 +97,11 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start_broker(folder: Path, port: int) -> subprocess.Popen[bytes]:
-    """mosquitto on 127.0.0.1:port, anonymous."""
+def start_broker(folder: Path, port: int, extra: str = "") -> subprocess.Popen[bytes]:
+    """mosquitto on 127.0.0.1:port, anonymous (`extra`: more configuration lines)."""
     conf = folder / "mosquitto.conf"
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\nset_tcp_nodelay true\n")
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\nset_tcp_nodelay true\n"
+                    + extra)
     exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)

@@ -18,13 +18,9 @@ Without --db it starts its own PostgreSQL (Debian's postgresql, fsync on) and mo
 from __future__ import annotations
 
 import argparse
-import contextlib
-import getpass
 import json
 import shutil
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -39,6 +35,7 @@ from paho.mqtt.enums import CallbackAPIVersion
 from edge.farm.ingest import Ingester, IngestOptions
 from edge.farm.store import Message
 from edge.garden.types import plant_catalog
+from tools.bench_estop import start_broker
 from tools.pg_server import free_port, start_postgres
 
 PLANTS = 20
@@ -69,23 +66,6 @@ def day_messages(bed: str, day: int) -> list[tuple[str, dict[str, Any], bool]]:
     out.append(event("day summary", water_ml=PLANTS * 200.0))
     out.append((f"{base}/state", {"state": "idle", "cycle": 1, "cycle_day": day}, True))
     return out
-
-
-def start_mosquitto(folder: Path) -> tuple[subprocess.Popen[bytes], int]:
-    port = free_port()
-    conf = folder / "central.conf"
-    conf.write_text(f"user {getpass.getuser()}\nlistener {port} 127.0.0.1\n"
-                    "allow_anonymous true\nmax_queued_messages 1000000\n"
-                    "max_inflight_messages 500\nset_tcp_nodelay true\n")
-    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-    proc = subprocess.Popen([binary, "-c", str(conf)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
-            return proc, port
-        time.sleep(0.02)
-    raise RuntimeError("mosquitto did not start")
 
 
 def publish(port: int, beds: list[str], days: int, sent: dict[str, float],
@@ -137,7 +117,9 @@ def main() -> int:
         dsn = server.dsn()
     else:
         dsn = args.db
-    broker, port = start_mosquitto(folder)
+    port = free_port()
+    broker = start_broker(folder, port, "max_queued_messages 1000000\n"
+                                        "max_inflight_messages 500\n")
     sent: dict[str, float] = {}
     lags: list[float] = []
     lock = threading.Lock()
