@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -131,8 +132,15 @@ def _ingest(args: argparse.Namespace) -> int:
         ingester.start()
     except StoreError as exc:
         raise UserError(str(exc)) from None
-    print(f"ingesting {args.prefix}/+/event|state|availability from {host}:{port}",
-          flush=True)
+    waited_s = 0
+    while not ingester.subscribed.wait(1.0) and not done.is_set():
+        waited_s += 1
+        if waited_s == 30:
+            print(f"polyprune: the central broker {host}:{port} does not answer yet: "
+                  "retrying", file=sys.stderr, flush=True)
+    if ingester.subscribed.is_set():
+        print(f"ingesting {args.prefix}/+/event|state|availability from {host}:{port}",
+              flush=True)
     last = time.monotonic()
     while not done.wait(1.0):
         if time.monotonic() - last >= 60:

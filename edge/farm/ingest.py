@@ -73,6 +73,9 @@ class Ingester:
         self.stats = IngestStats()
         self._queue: queue.Queue[tuple[int, int, Message]] = queue.Queue()
         self._stop = threading.Event()
+        # set once the broker acknowledged the subscriptions (from then on the session
+        # keeps what arrives)
+        self.subscribed = threading.Event()
         self._writer: threading.Thread | None = None
         self._conn: Any = None
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=options.client_id,
@@ -87,6 +90,7 @@ class Ingester:
         self.client.on_connect = self._on_connect
         self.client.on_disconnect = self._on_disconnect
         self.client.on_message = self._on_message
+        self.client.on_subscribe = lambda *_: self.subscribed.set()
 
     # -- life cycle ------------------------------------------------------------------------
 

@@ -238,3 +238,42 @@ def test_the_commands_say_what_is_wrong_in_one_line(capsys: pytest.CaptureFixtur
     assert f"store at schema {MIGRATIONS[-1][0]} (applied 1, 2)" in capsys.readouterr().out
     assert main(["farm", "report", "--db", farm_db]) == 2
     assert "no estimated day of any bed yet" in capsys.readouterr().err
+
+
+def test_the_ingest_command_runs_until_sigterm(farm: Any, farm_db: str, tmp_path: Path
+                                               ) -> None:
+    """`polyprune farm ingest` as the service runs it: TLS, the account's password from a
+    file; SIGTERM writes what was received and says so."""
+    import signal
+    import subprocess
+    import sys
+
+    central, _ = farm
+    secret = tmp_path / "ingest-password"
+    secret.write_text(PASSWORDS["farm-ingest"] + "\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "edge.cli", "farm", "ingest", "--db", farm_db, "--broker",
+         f"127.0.0.1:{central.port}", "--ca-file", str(central.ca), "--username",
+         "farm-ingest", "--password-file", str(secret), "--client-id", "cli-ingest"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("ingesting polyprune/+/event")
+        sender = client(central, "bed-a", "cli-sender")
+        sender.connect("127.0.0.1", central.port)
+        sender.loop_start()
+        event = {"type": "irrigated", "cycle": 1, "day": 4, "at": "2026-05-04T07:00:00+00:00",
+                 "plant": "kale_1", "dose_ml": 150.0, "key": "c1/d4/kale_1/irrigate",
+                 "event_id": "cli-1"}
+        sender.publish("polyprune/bed-a/event", json.dumps(event), qos=1).wait_for_publish(10)
+        sender.disconnect()
+        sender.loop_stop()
+        deadline = time.monotonic() + 20
+        while counts(farm_db, "bed-a")["doses"] == 0:
+            assert time.monotonic() < deadline, "the command wrote nothing"
+            time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "stopped: 1 messages written (2 new rows, 0 refused)" in out
