@@ -23,7 +23,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 from paho.mqtt.enums import CallbackAPIVersion
 
-from edge.farm.store import Message, migrate, rows_of, write
+from edge.farm.store import Message, Rows, migrate, rows_of, write
 
 log = logging.getLogger(__name__)
 TOPICS = ("+/event", "+/state", "+/availability")
@@ -164,6 +164,22 @@ class Ingester:
                 break
         return batch
 
+    def _write_each(self, messages: list[Message], rows: Rows) -> int:
+        """Write each message in its own transaction; one the store refuses is logged and
+        counted in `rows.refused` (so one bad message cannot hold up the stream)."""
+        import psycopg
+
+        new = 0
+        for message in messages:
+            try:
+                new += write(self._conn, rows_of([message], self.options.prefix))
+            except psycopg.OperationalError:
+                raise
+            except psycopg.DatabaseError as exc:
+                rows.refused.append(f"{message.topic}: the store refused it: {exc}")
+                log.warning("message not stored: %s: %s", message.topic, exc)
+        return new
+
     def _write_loop(self) -> None:
         while not (self._stop.is_set() and self._queue.empty()):
             batch = self._take_batch()
@@ -174,11 +190,20 @@ class Ingester:
         rows = rows_of((m for _, _, m in batch), self.options.prefix)
         for problem in rows.refused:
             log.warning("message not stored: %s", problem)
+        import psycopg
+
         while True:
             try:
                 if self._conn is None or self._conn.closed:
                     self._connect_db()
-                new = write(self._conn, rows)
+                try:
+                    new = write(self._conn, rows)
+                except psycopg.OperationalError:
+                    raise
+                except psycopg.DatabaseError as exc:  # a message the store will not take
+                    log.warning("a batch was refused by the store (%s): writing its "
+                                "messages one by one", exc)
+                    new = self._write_each([m for _, _, m in batch], rows)
                 break
             except Exception as exc:  # the database is away: keep the batch, try again
                 self.stats.db_errors += 1

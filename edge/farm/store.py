@@ -18,7 +18,9 @@ TimescaleDB extension available, `events` becomes a hypertable on its time.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -168,6 +170,72 @@ def _event_key(doc: Mapping[str, Any], payload: bytes) -> str:
     return "sha256:" + hashlib.sha256(payload).hexdigest()
 
 
+MAX_INT = 2**31 - 1  # PostgreSQL's INTEGER
+
+
+def _whole(value: Any, what: str) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_INT:
+        raise ValueError(f"{what} {value!r} is not a day or cycle number")
+    return value
+
+
+def _text(value: Any, what: str, limit: int = 200) -> str:
+    text = str(value)
+    if "\x00" in text or len(text) > limit:
+        raise ValueError(f"{what} is not a short text")
+    return text
+
+
+def _number(value: Any, what: str) -> float:
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{what} {value!r} is not a finite number")
+    return number
+
+
+def _rows_of_one(out: Rows, bed: str, what: str, message: Message) -> None:
+    doc = json.loads(message.payload)
+    if not isinstance(doc, dict):
+        raise ValueError("not a JSON object")
+    # PostgreSQL's text and jsonb take no NUL character
+    stored = json.dumps(doc)
+    if "\\u0000" in stored:
+        raise ValueError("a NUL character in the document")
+    if what == "state":
+        out.beds.append((bed, stored, None))
+        return
+    kind = _text(doc["type"], "type")
+    at = dt.datetime.fromisoformat(_text(doc["at"], "at"))
+    if at.tzinfo is None:
+        raise ValueError(f"at {doc['at']!r} has no time zone")
+    day, cycle = _whole(doc.get("day"), "day"), _whole(doc.get("cycle"), "cycle")
+    key = doc.get("key")
+    rows: list[tuple[str, tuple[Any, ...]]] = [
+        ("events", (bed, _text(_event_key(doc, message.payload), "event_id"), at, kind,
+                    cycle, day, stored))]
+    if cycle is not None and day is not None:
+        if kind == "state estimated":
+            rows.append(("states", (bed, cycle, day, _number(doc["coverage"], "coverage"),
+                                    _number(doc["diversity"], "diversity"),
+                                    json.dumps(doc.get("normalised") or {}), at)))
+        elif kind == "pruned" and isinstance(key, str):
+            leaf_gone = doc.get("leaf_gone")
+            rows.append(("prunes", (bed, _text(key, "key"), cycle, day,
+                                    _text(doc.get("plant"), "plant"),
+                                    None if doc.get("tool") is None
+                                    else _text(doc["tool"], "tool"),
+                                    leaf_gone if isinstance(leaf_gone, bool) else None,
+                                    at, stored)))
+        elif kind == "irrigated" and isinstance(key, str):
+            rows.append(("doses", (bed, _text(key, "key"), cycle, day,
+                                   _text(doc.get("plant"), "plant"),
+                                   _number(doc.get("dose_ml") or 0.0, "dose_ml"), at)))
+    for table, row in rows:  # all of a message's rows, or none
+        getattr(out, table).append(row)
+
+
 def rows_of(messages: Iterable[Message], prefix: str = "polyprune") -> Rows:
     """The rows `messages` write; a malformed one is named in `refused`, never written."""
     out = Rows.empty()
@@ -176,38 +244,20 @@ def rows_of(messages: Iterable[Message], prefix: str = "polyprune") -> Rows:
         if found is None:
             continue
         bed, what = found
+        if len(bed) > 200 or "\x00" in bed:
+            out.refused.append(f"{message.topic[:80]}: not a garden id")
+            continue
         if what == "availability":
-            out.beds.append((bed, None, message.payload.decode("utf-8", "replace")[:32]))
+            state = message.payload.decode("utf-8", "replace")[:32].replace("\x00", "")
+            out.beds.append((bed, None, state))
             continue
         if what not in ("event", "state"):
             continue
         try:
-            doc = json.loads(message.payload)
-            if not isinstance(doc, dict):
-                raise ValueError("not a JSON object")
-            if what == "state":
-                out.beds.append((bed, json.dumps(doc), None))
-                continue
-            kind, at = str(doc["type"]), str(doc["at"])
-        except (ValueError, KeyError, UnicodeDecodeError) as exc:
+            _rows_of_one(out, bed, what, message)
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError,
+                RecursionError) as exc:
             out.refused.append(f"{message.topic}: {type(exc).__name__}: {exc}")
-            continue
-        day = doc.get("day") if isinstance(doc.get("day"), int) else None
-        cycle = doc.get("cycle") if isinstance(doc.get("cycle"), int) else None
-        out.events.append((bed, _event_key(doc, message.payload), at, kind, cycle, day,
-                           json.dumps(doc)))
-        key = doc.get("key")
-        if kind == "state estimated" and cycle is not None and day is not None:
-            out.states.append((bed, cycle, day, float(doc["coverage"]),
-                               float(doc["diversity"]),
-                               json.dumps(doc.get("normalised") or {}), at))
-        elif kind == "pruned" and isinstance(key, str) and cycle is not None and day is not None:
-            out.prunes.append((bed, key, cycle, day, str(doc.get("plant")), doc.get("tool"),
-                               doc.get("leaf_gone"), at, json.dumps(doc)))
-        elif kind == "irrigated" and isinstance(key, str) and cycle is not None \
-                and day is not None:
-            out.doses.append((bed, key, cycle, day, str(doc.get("plant")),
-                              float(doc.get("dose_ml") or 0.0), at))
     return out
 
 

@@ -215,8 +215,15 @@ def test_malformed_messages_are_refused_and_the_rest_written(farm_db: str) -> No
     old_garden = json.dumps({"type": "captured", "cycle": 1, "day": 3,  # no event_id yet
                              "at": "2026-05-03T17:00:00+00:00"}).encode()
     messages += [Message("polyprune/b1/event", old_garden)] * 2  # keyed by its payload
+    messages += [Message("polyprune/b1/event", json.dumps({**event, "at": "2026-05-03"
+                                                           "T07:00:00"}).encode()),
+                 Message("polyprune/b1/event", json.dumps({**event, "type": "a\x00b"})
+                         .encode()),
+                 Message("polyprune/b1/event", json.dumps({**event, "day": 2**40}).encode())]
     rows = rows_of(messages)
-    assert len(rows.refused) == 2 and "JSONDecodeError" in rows.refused[0]
+    assert len(rows.refused) == 5 and "JSONDecodeError" in rows.refused[0]
+    assert "has no time zone" in rows.refused[2] and "NUL" in rows.refused[3]
+    assert "not a day or cycle number" in rows.refused[4]
     with psycopg.connect(farm_db, autocommit=True) as conn:
         migrate(conn)
         assert write(conn, rows) == 3  # two events, one dose; the duplicates are nothing
@@ -277,3 +284,22 @@ def test_the_ingest_command_runs_until_sigterm(farm: Any, farm_db: str, tmp_path
         out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert "stopped: 1 messages written (2 new rows, 0 refused)" in out
+
+
+def test_a_message_the_store_refuses_does_not_hold_up_the_rest(farm_db: str) -> None:
+    """Python's JSON reads 1e999 as infinity, which PostgreSQL's jsonb refuses: the batch
+    is written message by message, that one refused, the others stored."""
+    good = {"type": "captured", "cycle": 1, "day": 5, "at": "2026-05-05T17:00:00+00:00",
+            "event_id": "ok-1"}
+    poison = b'{"type": "captured", "cycle": 1, "day": 5, "at": "2026-05-05T17:01:00+00:00",' \
+             b' "event_id": "bad-1", "exposure": 1e999}'
+    ingester = Ingester(IngestOptions(dsn=farm_db, client_id="unit"))
+    ingester._connect_db()
+    try:
+        ingester._commit([(1, 0, Message("polyprune/b1/event", json.dumps(good).encode())),
+                          (2, 0, Message("polyprune/b1/event", poison))])
+    finally:
+        ingester._conn.close()
+    assert ingester.stats.refused == 1 and ingester.stats.committed == 2
+    with psycopg.connect(farm_db) as conn:
+        assert [r[0] for r in conn.execute("SELECT event_id FROM events")] == ["ok-1"]
