@@ -31,6 +31,7 @@ from typing import Any, Protocol
 import cv2
 
 from drivers.camera.sources import CameraError, CameraSource
+from drivers.farmbot.cli import check_port
 from drivers.farmbot.errors import FarmbotError
 from drivers.farmbot.gantry import Gantry
 from drivers.tools.config import ToolsConfig
@@ -512,12 +513,22 @@ async def commission(file: ConfigFile, steps: Sequence[str], prompt: Prompt, *,
                      camera: CameraSource | None = None) -> list[str]:
     """Start the hardware of `file`'s configuration, run `steps`, make everything safe and
     close; the steps written."""
-    hardware = hardware or Hardware(file.config)
+    if hardware is None:
+        try:
+            check_port(file.config.hardware.farmbot)
+        except UserError as exc:
+            raise UserError(f"hardware.farmbot: {str(exc).removeprefix('--port ')}") from None
+        hardware = Hardware(file.config)
     commissioner = Commissioner(file, hardware, prompt, camera=camera,
                                 captures_dir=captures_dir)
     try:
         prompt.say("connecting to the FarmBot and homing ...")
-        await hardware.start()
+        try:
+            await hardware.start()
+        except (FarmbotError, ToolError, OSError) as exc:
+            raise UserError(f"the machine could not be started: {type(exc).__name__}: "
+                            f"{exc} (is the service stopped? `sudo systemctl stop "
+                            "polyprune`)") from None
         await commissioner.run(steps)
     except CommissionAborted as exc:
         prompt.say(f"commissioning stopped ({exc})")

@@ -220,3 +220,16 @@ def test_the_command_reads_its_answers_from_the_terminal(tmp_path: Path, monkeyp
     assert main(["commission", str(path), "--step", "origin"]) == 0
     out = capsys.readouterr().out
     assert "commissioning stopped (input ended)" in out and "written: nothing" in out
+
+
+def test_a_port_that_cannot_be_opened_is_one_line(tmp_path: Path, monkeypatch, capsys) -> None:
+    import io
+
+    from edge.cli import main
+
+    path = real_board_config(tmp_path, str(tmp_path / "no-such-tty"))
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    assert main(["commission", str(path), "--step", "origin"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"polyprune: hardware.farmbot: serial://{tmp_path}/no-such-tty: " \
+                  f"{tmp_path}/no-such-tty does not exist\n"
