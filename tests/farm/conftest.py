@@ -8,6 +8,7 @@ shipped `deploy/farm/central.conf` and `central.acl` with a TLS certificate made
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import getpass
 import shutil
@@ -120,12 +121,57 @@ class CentralBroker:
             self.proc = None
 
 
-def bridge_block(bed: str, central: CentralBroker, password: str) -> str:
-    """The shipped deploy/farm/bridge.conf for `bed`, pointed at `central`."""
+def bridge_block(bed: str, central: CentralBroker, password: str,
+                 port: int | None = None) -> str:
+    """The shipped deploy/farm/bridge.conf for `bed`, pointed at `central` (or at `port`,
+    a proxy in front of it). The only change besides the placeholders: the bridge retries
+    within 1-2 s instead of 2-30 s, so an outage of a second costs the test seconds."""
     text = (DEPLOY / "bridge.conf").read_text()
     for old, new in (("@BED@", bed), ("@FARM_HOST@", "127.0.0.1"),
-                     ("@FARM_PORT@", str(central.port)), ("@PASSWORD@", password),
-                     ("/etc/polyprune/farm-ca.crt", str(central.ca))):
+                     ("@FARM_PORT@", str(port or central.port)), ("@PASSWORD@", password),
+                     ("/etc/polyprune/farm-ca.crt", str(central.ca)),
+                     ("restart_timeout 2 30", "restart_timeout 1 2")):
         assert old in text, old
         text = text.replace(old, new)
     return text
+
+
+class NetworkLink:
+    """A TCP relay on 127.0.0.1 standing for the farm's network between the Pi and the
+    central broker: `cut()` drops every connection and refuses new ones, `restore()` lets
+    them through again (the TLS bytes pass untouched)."""
+
+    def __init__(self, target_port: int) -> None:
+        self.port = free_port()
+        self.target_port = target_port
+        self._server: asyncio.Server | None = None
+        self._writers: set[asyncio.StreamWriter] = set()
+
+    async def restore(self) -> None:
+        self._server = await asyncio.start_server(self._relay, "127.0.0.1", self.port)
+
+    async def cut(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            self._server = None
+        for writer in list(self._writers):
+            writer.transport.abort()
+        self._writers.clear()
+
+    async def _relay(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.target_port)
+        except OSError:
+            writer.transport.abort()
+            return
+        self._writers |= {writer, up_writer}
+
+        async def pump(source: asyncio.StreamReader, sink: asyncio.StreamWriter) -> None:
+            with contextlib.suppress(ConnectionError, OSError):
+                while data := await source.read(65536):
+                    sink.write(data)
+                    await sink.drain()
+            sink.transport.abort()
+
+        await asyncio.gather(pump(reader, up_writer), pump(up_reader, writer))
+        self._writers -= {writer, up_writer}

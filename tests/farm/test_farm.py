@@ -1,7 +1,8 @@
 """A farm of two beds: two twin gardens on one Pi's mosquitto, bridged by the shipped
 bridge block (TLS, one account per bed) to the shipped central broker; two ingesters
-write a real PostgreSQL. The farm's network goes down while the gardens work (the central
-broker stops), comes back, and the store holds every row exactly once."""
+write a real PostgreSQL. The farm's network goes down while the gardens work (a relay
+standing for it drops the bridges' connections), comes back, then the central broker
+itself restarts, and the store holds every row exactly once."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from edge.app.service import build_app
 from edge.farm.ingest import Ingester, IngestOptions
 from edge.farm.store import MIGRATIONS, Message, migrate, rows_of, schema_version, write
 from tests.app.conftest import GARDEN, Broker, SimClock, config_toml, free_port, local
-from tests.farm.conftest import CentralBroker, bridge_block
+from tests.farm.conftest import CentralBroker, NetworkLink, bridge_block
 
 BEDS = ("bed-a", "bed-b")
 PASSWORDS = {"bed-a": "pw-a", "bed-b": "pw-b", "farm-ingest": "pw-ingest",
@@ -54,22 +55,26 @@ def counts(dsn: str, bed: str) -> dict[str, int]:
 
 
 @pytest.fixture
-def farm(tmp_path: Path) -> Any:
+async def farm(tmp_path: Path) -> Any:
+    """(central broker, the Pi's broker, the network between them)."""
     central = CentralBroker(tmp_path / "central", PASSWORDS)
     central.start()
+    network = NetworkLink(central.port)
+    await network.restore()
     (tmp_path / "pi").mkdir()
     pi = Broker(tmp_path / "pi", free_port())
     pi.conf.write_text(pi.conf.read_text() + "max_queued_messages 100000\n" + "".join(
-        bridge_block(bed, central, PASSWORDS[bed]) for bed in BEDS))
+        bridge_block(bed, central, PASSWORDS[bed], network.port) for bed in BEDS))
     pi.start()
-    yield central, pi
+    yield central, pi, network
     pi.stop()
+    await network.cut()
     central.stop()
 
 
 async def test_two_beds_bridged_through_an_outage_are_stored_exactly_once(
         farm: Any, farm_db: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    central, pi = farm
+    central, pi, network = farm
     ingesters = [Ingester(IngestOptions(dsn=farm_db, host="127.0.0.1", port=central.port,
                                         username="farm-ingest",
                                         password=PASSWORDS["farm-ingest"],
@@ -93,13 +98,24 @@ async def test_two_beds_bridged_through_an_outage_are_stored_exactly_once(
             apps.append(app)
         for app in apps:
             await app.start()
-        # the farm's network goes down once the first rows are in, while the gardens work
+        # the farm's network goes down once the first rows are in, while the gardens work:
+        # the bridges lose the central broker, the ingesters stay connected to it
         await until(lambda: counts(farm_db, "bed-a")["events"] > 0, 30, "the first rows")
-        central.stop()
+        await network.cut()
         down_at = {bed: len(events[bed]) for bed in BEDS}
         await until(lambda: all(len(events[b]) > down_at[b] + 20 for b in BEDS), 30,
                     "work while the farm is cut off")
+        stored_while_down = counts(farm_db, "bed-a")["events"]
         await asyncio.sleep(1.0)
+        assert counts(farm_db, "bed-a")["events"] == stored_while_down  # nothing got through
+        await network.restore()
+        # then the central broker itself restarts (the sessions and their queues persist)
+        await until(lambda: counts(farm_db, "bed-a")["events"] > stored_while_down, 30,
+                    "the bridge back")
+        central.stop()
+        down_at = {bed: len(events[bed]) for bed in BEDS}
+        await until(lambda: all(len(events[b]) > down_at[b] + 20 for b in BEDS), 30,
+                    "work while the central broker is down")
         central.start()
         await until(lambda: all(a.journal.task_status(1, "estimate@31") == "done"
                                 for a in apps), 90, "two days of both gardens")
@@ -163,7 +179,7 @@ async def test_two_beds_bridged_through_an_outage_are_stored_exactly_once(
 
 
 async def test_commands_flow_to_a_bed_only_from_the_farm_operator(farm: Any) -> None:
-    central, pi = farm
+    central, pi, _ = farm
     seen: list[str] = []
     local_client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id="pi-service")
     local_client.on_message = lambda c, u, m: seen.append(f"{m.topic} {m.payload.decode()}")
@@ -255,7 +271,7 @@ def test_the_ingest_command_runs_until_sigterm(farm: Any, farm_db: str, tmp_path
     import subprocess
     import sys
 
-    central, _ = farm
+    central, _, _ = farm
     secret = tmp_path / "ingest-password"
     secret.write_text(PASSWORDS["farm-ingest"] + "\n")
     proc = subprocess.Popen(
