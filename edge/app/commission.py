@@ -22,7 +22,6 @@ import contextlib
 import datetime as dt
 import os
 import shutil
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,7 @@ from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.errors import ToolConfigError, ToolError
 from edge.app.commissioning import COMMISSION_STEPS, missing_measurements
-from edge.app.config import AppConfig, CameraCalibration, parse_config
+from edge.app.config import AppConfig, CameraCalibration, config_from_text, read_config_text
 from edge.app.config_edit import ConfigEditError, TablePath, TomlValue, has_path, set_values
 from edge.app.hardware import Hardware
 from edge.errors import UserError
@@ -98,18 +97,8 @@ class ConfigFile:
     config: AppConfig = field(init=False)
 
     def __post_init__(self) -> None:
-        try:
-            self.text = self.path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise UserError(f"cannot read config file {self.path}: {exc.strerror}") from None
-        self.config = self._parse(self.text)
-
-    def _parse(self, text: str) -> AppConfig:
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise UserError(f"{self.path}: not valid TOML ({exc})") from None
-        return parse_config(doc, str(self.path), self.env)
+        self.text = read_config_text(self.path)
+        self.config = config_from_text(self.text, str(self.path), self.env)
 
     def has(self, path: TablePath) -> bool:
         """Whether the file itself sets `path` (not only the defaults)."""
@@ -124,7 +113,7 @@ class ConfigFile:
                 text = set_values(text, path, values)
         except ConfigEditError as exc:
             raise UserError(f"{self.path}: {exc}") from None
-        config = self._parse(text)
+        config = config_from_text(text, str(self.path), self.env)
         if self.backup is None:
             stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
             self.backup = self.path.with_name(f"{self.path.name}.{stamp}.bak")

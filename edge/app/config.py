@@ -475,18 +475,28 @@ def parse_config(doc: Mapping[str, Any], where: str = "config",
         raise UserError(format_errors(exc, where)) from None
 
 
-def load_config(path: str | Path, env: Mapping[str, str] | None = None) -> AppConfig:
-    """Read and validate the TOML file at `path` (UserError naming file and key path)."""
+def read_config_text(path: str | Path) -> str:
+    """The text of the configuration file at `path` (UserError naming the file)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as exc:
         raise UserError(f"cannot read config file {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
         raise UserError(f"{path}: not a TOML text file (byte 0x{exc.object[exc.start]:02x} "
                         f"at offset {exc.start} is not UTF-8)") from None
+
+
+def config_from_text(text: str, where: str, env: Mapping[str, str] | None = None
+                     ) -> AppConfig:
+    """Validate a configuration's TOML `text` (UserError naming `where` and the key path)."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML ({exc})") from None
-    return parse_config(doc, str(path), env)
+        raise UserError(f"{where}: not valid TOML ({exc})") from None
+    return parse_config(doc, where, env)
+
+
+def load_config(path: str | Path, env: Mapping[str, str] | None = None) -> AppConfig:
+    """Read and validate the TOML file at `path` (UserError naming file and key path)."""
+    return config_from_text(read_config_text(path), str(path), env)
