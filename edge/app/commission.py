@@ -36,7 +36,7 @@ from drivers.farmbot.gantry import Gantry
 from drivers.tools.config import ToolsConfig
 from drivers.tools.depth import DepthCalibration
 from drivers.tools.errors import ToolConfigError, ToolError
-from edge.app.commissioning import COMMISSION_STEPS, missing_measurements
+from edge.app.commissioning import COMMISSION_STEPS, missing_by_step
 from edge.app.config import AppConfig, CameraCalibration, config_from_text, read_config_text
 from edge.app.config_edit import ConfigEditError, TablePath, TomlValue, has_path, set_values
 from edge.app.hardware import Hardware
@@ -490,10 +490,7 @@ def default_steps(config: AppConfig) -> list[str]:
     """The steps still needed by `config` (every step on the emulator)."""
     if config.hardware.farmbot == "emulator":
         return list(STEPS)
-    missing = " ".join(missing_measurements(config))
-    wanted = {"origin": "tools.halves.", "slots": ".slot", "camera": "camera.calibration",
-              "depth": "tools.depth.", "flow": "tools.nozzle.flow"}
-    return [step for step in STEPS if wanted[step] in missing]
+    return list(missing_by_step(config))
 
 
 async def commission(file: ConfigFile, steps: Sequence[str], prompt: Prompt, *,

@@ -30,35 +30,42 @@ class NotCommissioned(RuntimeError):
     still to measure)."""
 
 
-def missing_measurements(config: AppConfig) -> list[str]:
-    """What is still to be measured before the service may move the machine, one line
-    each naming the configuration key; empty when commissioned (or on the emulator)."""
+def missing_by_step(config: AppConfig) -> dict[str, list[str]]:
+    """What is still to be measured, by the `polyprune commission` step that measures it
+    (COMMISSION_STEPS; only steps with something missing), one line each naming the
+    configuration key; empty when commissioned (or on the emulator)."""
     if config.hardware.farmbot == "emulator":
-        return []
+        return {}
     tools = config.tools
-    missing = []
     half = config.garden.half
+    found: dict[str, list[str]] = {step: [] for step in COMMISSION_STEPS}
     if not tools.halves[half].measured:
-        missing.append(f"tools.halves.{half}: the bed half's origin (origin_x_mm, "
-                       "origin_y_mm; then measured = true)")
+        found["origin"].append(f"tools.halves.{half}: the bed half's origin (origin_x_mm, "
+                               "origin_y_mm; then measured = true)")
     if config.garden.tool == "rotary":
         for name, variant in sorted(tools.rotary.variants.items()):
             if not variant.slot.measured:
-                missing.append(f"tools.rotary.variants.{name}.slot: the tool slot (x_mm, "
-                               "y_mm, z_mm; then measured = true)")
+                found["slots"].append(f"tools.rotary.variants.{name}.slot: the tool slot "
+                                      "(x_mm, y_mm, z_mm; then measured = true)")
     if tools.nozzle.slot is not None and not tools.nozzle.slot.measured:
-        missing.append("tools.nozzle.slot: the nozzle's tool slot (x_mm, y_mm, z_mm; then "
-                       "measured = true)")
+        found["slots"].append("tools.nozzle.slot: the nozzle's tool slot (x_mm, y_mm, z_mm; "
+                              "then measured = true)")
     if config.camera.source != "twin" and config.camera.calibration is None:
-        missing.append("camera.calibration: the calibration marks (gantry_mm and "
-                       "overhead_px pairs)")
+        found["camera"].append("camera.calibration: the calibration marks (gantry_mm and "
+                               "overhead_px pairs)")
     if not tools.depth.calibration_measured:
-        missing.append("tools.depth.calibration: the depth sensor's curve (raw, cm pairs; "
-                       "then calibration_measured = true)")
+        found["depth"].append("tools.depth.calibration: the depth sensor's curve (raw, cm "
+                              "pairs; then calibration_measured = true)")
     if not tools.nozzle.flow_measured:
-        missing.append("tools.nozzle.flow_ml_per_s: the nozzle's flow (a dose into a "
-                       "measuring cup; then flow_measured = true)")
-    return missing
+        found["flow"].append("tools.nozzle.flow_ml_per_s: the nozzle's flow (a dose into a "
+                             "measuring cup; then flow_measured = true)")
+    return {step: lines for step, lines in found.items() if lines}
+
+
+def missing_measurements(config: AppConfig) -> list[str]:
+    """What is still to be measured before the service may move the machine, one line
+    each naming the configuration key; empty when commissioned (or on the emulator)."""
+    return [line for lines in missing_by_step(config).values() for line in lines]
 
 
 class UncommissionedMachinery:
