@@ -19,8 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.garden.cuts import MIN_RADIUS_CM, CutEffect, prune_point
-from edge.garden.metrics import metrics_from_labels
-from edge.garden.policy import make_policy
+from edge.garden.policy import canopy_shares, make_policy
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
 from edge.perception.prunepoints import (
@@ -93,9 +92,7 @@ def plan_session(state: GardenState, policy_name: str, params: ParameterSet,
 
 def image_shares(labels: np.ndarray, state: GardenState) -> dict[str, float] | None:
     """Each type's share of the canopy in the day's label map (None without a canopy)."""
-    per_type = metrics_from_labels(labels, state.placement.type_names).per_type
-    canopy = sum(per_type.values())
-    return {t: c / canopy for t, c in per_type.items()} if canopy > 0 else None
+    return canopy_shares(labels, state.placement.type_names) or None
 
 
 def perceived_point(state: GardenState, plant_id: str, history: list[GardenState],

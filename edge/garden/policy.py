@@ -144,19 +144,26 @@ class SearchPolicy(Policy):
         return best[1] if best else []
 
 
-def over_represented(state: GardenState, owner: np.ndarray, threshold: float
+def canopy_shares(labels: np.ndarray, type_names: Sequence[str]) -> dict[str, float]:
+    """Each type's share of the canopy in a label map (catalog label ids, 0 soil); empty
+    without a canopy."""
+    per_type = metrics_from_labels(labels, type_names).per_type
+    canopy = sum(per_type.values())
+    return {t: c / canopy for t, c in per_type.items()} if canopy > 0 else {}
+
+
+def over_represented(state: GardenState, owner: np.ndarray, threshold: float,
+                     shares: Mapping[str, float] | None = None
                      ) -> tuple[np.ndarray, dict[str, float], set[str]]:
     """For the canopy `owner` (plant index + 1 per cell, 0 soil): the type label of each
     cell, each type's share of the canopy, and the types whose share is over `threshold`
-    (none without a canopy)."""
+    (none without a canopy). The shares are the canopy's own, or `shares` when given (as
+    measured elsewhere: the overhead image)."""
     labels = np.array([0] + [plant_catalog().label_id(p.type) for p in state.plants],
                       np.uint8)[owner]
-    m = metrics_from_labels(labels, state.placement.type_names)
-    canopy = sum(m.per_type.values())
-    if canopy <= 0:
-        return labels, {}, set()
-    shares = {t: c / canopy for t, c in m.per_type.items()}
-    return labels, shares, {t for t, s in shares.items() if s > threshold}
+    found = dict(shares) if shares is not None else canopy_shares(
+        labels, state.placement.type_names)
+    return labels, found, {t for t, s in found.items() if s > threshold}
 
 
 def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
@@ -166,11 +173,7 @@ def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
     window (over-represented by `shares` when given, else by the disks' canopy)."""
     owner = owner_map(state)
     plants = state.plants
-    _, disk_shares, over = over_represented(state, owner, config.share_threshold)
-    if shares is not None:
-        over = {t for t, share in shares.items() if share > config.share_threshold}
-    else:
-        shares = disk_shares
+    _, shares, over = over_represented(state, owner, config.share_threshold, shares)
     if not over:
         return []
     rows, cols = owner.shape
@@ -218,9 +221,7 @@ class AlphaGardenAnalyticPolicy(Policy):
         # the simulator's own canopy when there is one (seeds cover their cell there)
         owner = sim.last_owner if sim is not None else owner_map(state)
         plants = state.plants
-        labels, _, over = over_represented(state, owner, self.config.share_threshold)
-        if shares is not None:
-            over = {t for t, share in shares.items() if share > self.config.share_threshold}
+        labels, _, over = over_represented(state, owner, self.config.share_threshold, shares)
         if not over:
             return []
         rows, cols = owner.shape
