@@ -275,16 +275,10 @@ def _report(args: argparse.Namespace) -> int:
         rectify = _rectifier(config)
     else:
         path = args.db
-    first = args.from_day if args.from_day is not None else -10**9
-    last = args.to_day if args.to_day is not None else 10**9
-    if first > last:
-        raise UserError(f"--from-day {first} is after --to-day {last}")
-    health = inspect_journal(path) if path.is_file() else None
-    if health is not None and health.state == "damaged":
-        raise UserError(f"{path} is damaged ({health.reason}): nothing was read")
+    _check_journal(path, args.config)
     try:
-        half = collect_journal(path, "garden", cycle=args.cycle, days=(first, last),
-                               images_dir=images)
+        half = collect_journal(path, "garden", cycle=args.cycle, first_day=args.from_day,
+                               last_day=args.to_day, images_dir=images)
     except sqlite3.DatabaseError as exc:
         raise UserError(f"{path}: {exc}") from None
     try:
@@ -337,17 +331,23 @@ def _check(args: argparse.Namespace) -> int:
 
 def _journal(args: argparse.Namespace) -> int:
     path = args.db if args.db is not None else load_config(args.config).journal_path
-    if not path.is_file():
-        raise UserError(f"no journal at {path}")
-    health = inspect_journal(path)
-    if health.state == "damaged":  # opening it for writing could drop what SQLite skips
-        way_out = what_to_do(args.config) if args.config is not None else \
-            "nothing was read or changed"
-        raise UserError(f"{path} is damaged ({health.reason}): {way_out}")
+    _check_journal(path, args.config)
     try:
         return _list_or_export(args, path)
     except sqlite3.DatabaseError as exc:
         raise UserError(f"{path}: {exc}") from None
+
+
+def _check_journal(path: Path, config_file: Path | None) -> None:
+    """UserError when there is no journal at `path`, or a damaged one (opening it, which
+    writes, could drop what SQLite skips)."""
+    if not path.is_file():
+        raise UserError(f"no journal at {path}")
+    health = inspect_journal(path)
+    if health.state == "damaged":
+        way_out = what_to_do(config_file) if config_file is not None else \
+            "nothing was read or changed"
+        raise UserError(f"{path} is damaged ({health.reason}): {way_out}")
 
 
 def _list_or_export(args: argparse.Namespace, path: Path) -> int:

@@ -108,10 +108,11 @@ def journal_cycles(journal: Journal) -> list[int]:
 
 
 def collect_journal(journal_path: Path, name: str, *, cycle: int | None = None,
-                    days: tuple[int, int] | None = None,
+                    first_day: int | None = None, last_day: int | None = None,
                     images_dir: Path | None = None) -> HalfReport:
-    """One garden's report data from its journal (`cycle`: default the latest; `days`:
-    first and last day, inclusive; `images_dir`: where the archived captures are now)."""
+    """One garden's report data from its journal (`cycle`: default the latest; the days
+    from `first_day` to `last_day`, inclusive, default all; `images_dir`: where the
+    archived captures are now)."""
     if not journal_path.is_file():
         raise UserError(f"no journal at {journal_path}")
     with Journal(journal_path) as journal:
@@ -123,7 +124,10 @@ def collect_journal(journal_path: Path, name: str, *, cycle: int | None = None,
         elif cycle not in cycles:
             raise UserError(f"{journal_path}: no cycle {cycle} (cycles: "
                             f"{', '.join(map(str, cycles))})")
-        first, last = days if days is not None else (-10**9, 10**9)
+        first = first_day if first_day is not None else -(2**31)
+        last = last_day if last_day is not None else 2**31
+        if first > last:
+            raise UserError(f"the first day {first} is after the last day {last}")
 
         def rows(table: str) -> list[dict[str, Any]]:
             return [r for r in journal.rows(table, cycle) if first <= int(r["day"]) <= last]
@@ -169,7 +173,9 @@ def collect_journal(journal_path: Path, name: str, *, cycle: int | None = None,
         out.doses = [{"day": int(r["day"]), "plant": r["plant"], "dose_ml": r["dose_ml"]}
                      for r in rows("doses")]
     if not out.states and not out.pipeline:
-        where = f" in days {first}-{last}" if days is not None else ""
+        where = "".join(f" {word} day {day}" for word, day in (("from", first_day),
+                                                                 ("to", last_day))
+                        if day is not None)
         raise UserError(f"{journal_path}: cycle {cycle} has no estimated day{where}")
     return out
 
