@@ -177,16 +177,15 @@ def test_a_gardens_own_report_from_its_journal(short_cycle: DemoRun, tmp_path,
         assert (out / name).is_file() and f"({name})" in text, name
     assert "Water:" in text and "cuts planned" in text
     # the demo's own report shows the same pipeline figures for day 40
-    demo_table = (short_cycle.options.out / "table_ii.csv")
-    if demo_table.is_file():
-        with demo_table.open() as f:
-            demo = {row[0]: row for row in csv.reader(f)}
-        column = demo["plant type"].index("pruned")
-        assert float(demo["diversity"][column]) == float(image["diversity"])
+    write_report(short_cycle)  # (whichever test ran first)
+    with (short_cycle.options.out / "table_ii.csv").open() as f:
+        demo = {row[0]: row for row in csv.reader(f)}
+    column = demo["plant type"].index("pruned")
+    assert float(demo["diversity"][column]) == float(image["diversity"])
     # a cycle the journal does not hold, and a day range with nothing estimated
     assert main(["report", "--db", str(copy / "journal.sqlite"), "--out", str(out),
                  "--cycle", "7"]) == 2
     assert main(["report", "--db", str(copy / "journal.sqlite"), "--out", str(out),
                  "--from-day", "50"]) == 2
     errors = capsys.readouterr().err
-    assert "no cycle 7 (cycles: 1)" in errors and "no estimated day in days 50-" in errors
+    assert "no cycle 7 (cycles: 1)" in errors and "no estimated day from day 50\n" in errors
