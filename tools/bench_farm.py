@@ -35,8 +35,8 @@ from paho.mqtt.enums import CallbackAPIVersion
 from edge.farm.ingest import Ingester, IngestOptions
 from edge.farm.store import Message
 from edge.garden.types import plant_catalog
-from tools.bench_estop import start_broker
-from tools.pg_server import free_port, start_postgres
+from tools.bench_estop import free_port, start_broker
+from tools.pg_server import start_postgres
 
 PLANTS = 20
 PRUNE_DAYS = range(30, 56, 5)

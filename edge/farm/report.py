@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from edge.app.garden_report import PAPER_1L, PAPER_1R, fmt_figure, type_table
+from edge.errors import UserError
 from edge.garden.report import Panel, plot_series
 
 LINES_PER_BED_MAX = 8  # more beds than this are drawn as the farm's mean, lowest, highest
@@ -47,8 +48,6 @@ def load(conn: Any, beds: list[str] | None = None, cycle: int | None = None
     if beds:
         missing = sorted(set(beds) - set(known))
         if missing:
-            from edge.errors import UserError
-
             raise UserError(f"no bed {', '.join(missing)} in the store (beds: "
                             f"{', '.join(known) or 'none yet'})")
         known = [b for b in known if b in beds]

@@ -19,6 +19,7 @@ TimescaleDB extension available, `events` becomes a hypertable on its time.
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -165,8 +166,6 @@ def _event_key(doc: Mapping[str, Any], payload: bytes) -> str:
     """The event's own id, or (a garden before ids) the hash of its payload."""
     if isinstance(doc.get("event_id"), str) and doc["event_id"]:
         return str(doc["event_id"])
-    import hashlib
-
     return "sha256:" + hashlib.sha256(payload).hexdigest()
 
 

@@ -12,15 +12,13 @@ import asyncio
 import contextlib
 import getpass
 import shutil
-import socket
 import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tests.app.conftest import MOSQUITTO, free_port
+from tests.app.conftest import Broker, free_port
 from tools.pg_server import PostgresServer, PostgresUnavailable, start_postgres
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "farm"
@@ -70,14 +68,14 @@ def make_certificate(folder: Path) -> tuple[Path, Path, Path]:
     return ca, cert, key
 
 
-class CentralBroker:
+class CentralBroker(Broker):
     """The farm's central mosquitto: the shipped central.conf and central.acl, on a free
-    TLS port of 127.0.0.1, with a password file holding `accounts`."""
+    TLS port of 127.0.0.1, with a password file holding `accounts` (its log in `log`)."""
 
     def __init__(self, folder: Path, accounts: dict[str, str]) -> None:
         folder.mkdir(parents=True, exist_ok=True)
+        super().__init__(folder, free_port())
         self.folder = folder
-        self.port = free_port()
         self.ca, cert, key = make_certificate(folder)
         passwd = folder / "farm.passwd"
         passwd.touch()
@@ -95,30 +93,7 @@ class CentralBroker:
                          ("/etc/mosquitto/certs/farm.key", str(key))):
             assert old in text, old
             text = text.replace(old, new)
-        self.conf = folder / "central.conf"
-        self.conf.write_text(f"user {getpass.getuser()}\nlog_dest stderr\n{text}")
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    def start(self) -> None:
-        self.proc = subprocess.Popen([MOSQUITTO, "-c", str(self.conf)],
-                                     stdout=subprocess.DEVNULL,
-                                     stderr=open(self.folder / "log", "ab"))  # noqa: SIM115
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError("the central broker exited: "
-                                   + (self.folder / "log").read_text()[-800:])
-            with contextlib.suppress(OSError), socket.create_connection(
-                    ("127.0.0.1", self.port), timeout=0.2):
-                return
-            time.sleep(0.02)
-        raise RuntimeError("the central broker did not start")
-
-    def stop(self) -> None:
-        if self.proc is not None:
-            self.proc.terminate()
-            self.proc.wait(10)
-            self.proc = None
+        self.conf.write_text(f"user {getpass.getuser()}\nlog_dest file {folder}/log\n{text}")
 
 
 def bridge_block(bed: str, central: CentralBroker, password: str,
