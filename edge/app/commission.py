@@ -176,15 +176,14 @@ class Commissioner:
         return self.written
 
     def _record(self, what: str, tables: Sequence[tuple[TablePath, dict[str, TomlValue]]]
-                ) -> bool:
+                ) -> None:
         try:
             self.file.write(tables)
         except UserError as exc:
             self.prompt.say(f"  not written: {exc}")
-            return False
+            return
         self.written.append(what)
         self.prompt.say(f"  written: {what} -> {self.file.path}")
-        return True
 
     # -- jogging -----------------------------------------------------------------------
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import paho.mqtt.client as mqtt
+import psycopg
 from paho.mqtt.enums import CallbackAPIVersion
 
 from edge.farm.store import Message, Rows, migrate, rows_of, write
@@ -116,8 +117,6 @@ class Ingester:
                 self._conn.close()
 
     def _connect_db(self) -> None:
-        import psycopg
-
         self._conn = psycopg.connect(self.options.dsn, autocommit=True)
         applied = migrate(self._conn)
         if applied:
@@ -167,8 +166,6 @@ class Ingester:
     def _write_each(self, messages: list[Message], rows: Rows) -> int:
         """Write each message in its own transaction; one the store refuses is logged and
         counted in `rows.refused` (so one bad message cannot hold up the stream)."""
-        import psycopg
-
         new = 0
         for message in messages:
             try:
@@ -190,8 +187,6 @@ class Ingester:
         rows = rows_of((m for _, _, m in batch), self.options.prefix)
         for problem in rows.refused:
             log.warning("message not stored: %s", problem)
-        import psycopg
-
         while True:
             try:
                 if self._conn is None or self._conn.closed:
