@@ -30,6 +30,7 @@ from edge.app.garden_report import (
     day_series,
     fmt_figure,
     mean_finite,
+    prune_lines,
     type_table,
     write_overlays,
     write_prunes,
@@ -146,16 +147,8 @@ def _summary(run: DemoRun, halves: list[HalfReport], table_md: str,
     o = run.options
     unpruned, pruned = halves
     done = [p for p in pruned.prunes if p["status"] == "done"]
-    not_cut = [p for p in pruned.prunes if p["status"] == "skipped"]
-    failed = [p for p in pruned.prunes if p["status"] == "failed"]
-    gone = [p for p in done if p["leaf_gone"]]
     hurt = [p for p in done if any(k != p["plant"] for k in p["world_leaves_taken"])]
     missed = [p for p in done if p["plant"] not in p["world_leaves_taken"]]
-    chosen: dict[str, int] = {}
-    for p in pruned.prunes:
-        kind = p["plant"].rsplit("_", 1)[0]
-        chosen[kind] = chosen.get(kind, 0) + 1
-    chosen_text = ", ".join(f"{k} {v}" for k, v in sorted(chosen.items(), key=lambda kv: -kv[1]))
     paper = ("the paper's 1R (rotary): diversity 0.970, coverage 0.784" if o.tool == "rotary"
              else f"the paper's 2L / 2R (shears): diversity {PAPER_SHEARS['diversity']}, "
                   f"coverage {PAPER_SHEARS['coverage']}")
@@ -185,13 +178,10 @@ def _summary(run: DemoRun, halves: list[HalfReport], table_md: str,
         "",
         "## Prunes",
         "",
-        f"{len(pruned.prunes)} cuts planned over {pruned.sessions} sessions: {len(done)} done,"
-        f" {len(not_cut)} not cut (servoing failed: skipped), {len(failed)} failed."
-        f" Chosen types: {chosen_text}."
-        f" The on-board check saw the leaf gone after {len(gone)} of {len(done)} cuts; in the"
-        f" world, {len(done) - len(missed)} cuts took leaves of the plant chosen, {len(missed)}"
-        f" missed it and {len(hurt)} also took leaves of a neighbour. Every cut is in"
-        " [prunes.csv](prunes.csv).",
+        prune_lines(pruned.prunes)
+        + f" In the world, {len(done) - len(missed)} cuts took leaves of the plant chosen,"
+        f" {len(missed)} missed it and {len(hurt)} also took leaves of a neighbour. Every cut"
+        " is in [prunes.csv](prunes.csv).",
         "",
         "## Perception against the truth",
         "",
