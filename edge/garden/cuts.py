@@ -4,17 +4,23 @@ The seed paper (sections VII, VIII) saw the rotary pruner tear its cuts: it dama
 target leaf and the leaves of surrounding plants and left them vulnerable (both turnips of
 cycle 1R neared wilting by day 60), where the shears cut cleanly and no plant of cycles
 2L / 2R showed over-pruning. A cut in the simulator therefore does three things:
-- the chosen plant loses the policy's rate of its radius (r <- r (1 - rate));
+- the chosen plant loses a fraction of its radius: the policy's rate (r <- r (1 - rate)),
+  AlphaGardenSim's cut, or the tool's own `target_rate` where the tool takes what it takes;
 - a tool with a `reach_cm` also takes `neighbour_rate` of the radius from every other plant
   whose disk comes within that reach of the cut point and that stands above the tool's tip
   (lowered `tip_below_canopy_cm` under the canopy there, the paper's d + 5 cm);
-- a tearing tool stops every plant it cut from growing for `recovery_days` while it heals.
+- a tearing tool stops the plant it cut from growing for `recovery_days` while it heals,
+  and each neighbour it hit for `neighbour_recovery_days`.
 
-The cut point is the planner's geometric one (`prune_point`). The rotary's numbers are the
-twin's: its blades reach 4 cm (`CutModel`, the twin's leaf-taking model, is defined here
-so that the configuration needs no import of the twin), a neighbour they reach loses 0.08 of
-its radius (`tools/measure_rotary_cut.py`), and the 10 healing days are the twin's leaf
-regrowth time (`LEAF_REGROW_DAYS`).
+The cut point is the planner's geometric one (`prune_point`). The simulator is a mean-field
+model of the twin: the rotary's numbers are what the twin's rotary cut (`CutModel`, the
+twin's leaf-taking model, defined here so that the configuration needs no import of the
+twin) does on average when it cuts the leaf of the chosen plant nearest that point, as the
+product's prune points lie on leaves (`tools/measure_rotary_cut.py`, 24 held-out gardens of
+the calibrated set, 508 cuts): the blades take leaves of the chosen plant in 76 % of the
+cuts and of a neighbour in the simulator's reach in 68 %; the radius lost, averaged over
+all cuts, is 0.069 and 0.075; and a plant that lost a leaf heals for the twin's leaf
+regrowth time (`LEAF_REGROW_DAYS`), so 8 and 7 days on average.
 """
 
 from __future__ import annotations
@@ -45,24 +51,35 @@ class CutEffect:
     reach_cm: float = 0.0
     neighbour_rate: float = 0.0
     tip_below_canopy_cm: float = 5.0
+    target_rate: float | None = None  # None: the policy's rate
+    neighbour_recovery_days: int | None = None  # None: `recovery_days`
 
     def __post_init__(self) -> None:
-        if self.recovery_days < 0:
+        if self.recovery_days < 0 or (self.neighbour_recovery_days or 0) < 0:
             raise UserError(f"recovery days of the {self.tool} cut must be >= 0,"
-                            f" got {self.recovery_days}")
+                            f" got {self.recovery_days} and {self.neighbour_recovery_days}")
+        if self.target_rate is not None and not 0 <= self.target_rate < 1:
+            raise UserError(f"the {self.tool} cut's target rate must be 0-1,"
+                            f" got {self.target_rate}")
         if not (0 <= self.reach_cm <= 50 and 0 <= self.neighbour_rate <= 1):
             raise UserError(f"the {self.tool} cut needs a reach of 0-50 cm and a neighbour"
                             f" rate of 0-1, got {self.reach_cm} and {self.neighbour_rate}")
 
 
 ROTARY_REACH_CM = 4.0
-ROTARY_NEIGHBOUR_RATE = 0.08
-ROTARY_RECOVERY_DAYS = LEAF_REGROW_DAYS
+# the twin's rotary cut on average (module docstring; tools/measure_rotary_cut.py)
+ROTARY_TARGET_TAKE = 0.76
+ROTARY_TARGET_RATE = 0.069
+ROTARY_NEIGHBOUR_TAKE = 0.68
+ROTARY_NEIGHBOUR_RATE = 0.075
 
 CUT_EFFECTS: dict[str, CutEffect] = {
     # AlphaGardenSim's cut: the chosen plant's radius shrinks by the rate, nothing else
     "ideal": CutEffect("ideal"),
-    "rotary": CutEffect("rotary", ROTARY_RECOVERY_DAYS, ROTARY_REACH_CM, ROTARY_NEIGHBOUR_RATE),
+    "rotary": CutEffect("rotary", round(ROTARY_TARGET_TAKE * LEAF_REGROW_DAYS),
+                        ROTARY_REACH_CM, ROTARY_NEIGHBOUR_RATE,
+                        target_rate=ROTARY_TARGET_RATE,
+                        neighbour_recovery_days=round(ROTARY_NEIGHBOUR_TAKE * LEAF_REGROW_DAYS)),
     "shears": CutEffect("shears"),
 }
 
@@ -90,7 +107,7 @@ class CutModel:
 # cuts and damages neighbours, seed paper VIII); the shears cut cleaner and miss more
 DEFAULT_CUT_MODELS: dict[str, CutModel] = {
     "rotary": CutModel(reach_cm=ROTARY_REACH_CM, take_probability=0.8,
-                       recovery_days=CUT_EFFECTS["rotary"].recovery_days),
+                       recovery_days=LEAF_REGROW_DAYS),
     "shears": CutModel(reach_cm=2.0, take_probability=0.7,
                        recovery_days=CUT_EFFECTS["shears"].recovery_days),
 }
@@ -170,12 +187,16 @@ class CutOutcome:
 
 
 def cut_plant(sim: GardenSimulator, plant_id: str, rate: float, effect: CutEffect) -> CutOutcome:
-    """Cut `plant_id` back by `rate` in `sim` with the tool's effect (module docstring)."""
+    """Cut `plant_id` at the point for `rate` in `sim` with the tool's effect (module
+    docstring): back by `rate`, or by the tool's own target rate."""
     state = sim.state()
     point = prune_point(state, plant_id, rate) if effect.reach_cm > 0 else None
     hit = neighbours_hit(state, plant_id, point, effect) if point else []
     before = sim.radius_cm(plant_id)
-    after = sim.prune(plant_id, rate=rate, recovery_days=effect.recovery_days)
+    after = sim.prune(plant_id, rate=rate if effect.target_rate is None else effect.target_rate,
+                      recovery_days=effect.recovery_days)
+    neighbour_days = (effect.recovery_days if effect.neighbour_recovery_days is None
+                      else effect.neighbour_recovery_days)
     for neighbour in hit:
-        sim.prune(neighbour, rate=effect.neighbour_rate, recovery_days=effect.recovery_days)
+        sim.prune(neighbour, rate=effect.neighbour_rate, recovery_days=neighbour_days)
     return CutOutcome(before, after, tuple(hit))

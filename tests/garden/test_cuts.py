@@ -7,6 +7,8 @@ import pytest
 from edge.errors import UserError
 from edge.garden.cuts import (
     CUT_EFFECTS,
+    ROTARY_NEIGHBOUR_RATE,
+    ROTARY_TARGET_RATE,
     CutEffect,
     cut_effect,
     cut_plant,
@@ -64,13 +66,20 @@ def test_cut_plant_prunes_the_plant_and_its_neighbours_and_they_heal():
     ideal = cut_plant(sims["ideal"], "b", 0.15, cut_effect("ideal"))
     rotary = cut_plant(sims["rotary"], "b", 0.15, cut_effect("rotary"))
     assert ideal.neighbours_hit == () and rotary.neighbours_hit == ("a",)
-    assert rotary.radius_after_cm == pytest.approx(0.85 * before["b"])
-    assert sims["rotary"].radius_cm("a") == pytest.approx(0.92 * before["a"])
+    # the rotary takes what the twin's blades take on average, not the policy's rate
+    assert ideal.radius_after_cm == pytest.approx(0.85 * before["b"])
+    assert rotary.radius_after_cm == pytest.approx((1 - ROTARY_TARGET_RATE) * before["b"])
+    assert sims["rotary"].radius_cm("a") == pytest.approx((1 - ROTARY_NEIGHBOUR_RATE)
+                                                          * before["a"])
     assert sims["ideal"].radius_cm("a") == pytest.approx(before["a"])
     for sim in sims.values():
         sim.run(3)
     assert sims["rotary"].radius_cm("b") == pytest.approx(rotary.radius_after_cm)  # healing
     assert sims["ideal"].radius_cm("b") > ideal.radius_after_cm
+    rotary_effect = cut_effect("rotary")
+    assert rotary_effect.recovery_days == 8 and rotary_effect.neighbour_recovery_days == 7
+    sims["rotary"].run(6)  # the chosen plant grows again after its 8 days
+    assert sims["rotary"].radius_cm("b") > rotary.radius_after_cm
 
 
 def test_bad_cut_effects_are_refused_with_the_reason():
@@ -83,14 +92,18 @@ def test_bad_cut_effects_are_refused_with_the_reason():
     assert set(CUT_EFFECTS) == {"ideal", "rotary", "shears"}
 
 
-def test_the_twin_measurement_tool_reports_the_neighbour_rate(capsys):
+def test_the_twin_measurement_tool_reports_the_rates_of_the_simulators_cut(capsys):
     from tools.measure_rotary_cut import main
 
     assert main(["--gardens", "1"]) == 0
     out = capsys.readouterr().out
     assert "rotary cuts in 1 gardens" in out and "neighbours hit" in out
-    rate = float(out.rsplit("mean radius lost in the twin ", 1)[1].split()[0])
-    assert 0 < rate < 0.5
+    for label in ("chosen plant", "neighbours"):
+        line = next(x for x in out.splitlines() if x.startswith(label + ":"))
+        taken = float(line.split("leaves taken in ")[1].split("%")[0]) / 100
+        rate = float(line.split("mean radius lost ")[1].split(",")[0])
+        assert 0 < taken <= 1 and 0 < rate < 0.5, line
+    assert "twin rotary protocol, day 60: diversity" in out
 
 
 def test_the_canopy_height_is_the_tallest_disk_over_the_point():
