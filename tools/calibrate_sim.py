@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from drivers.sim.measure import label_map_metrics
+from drivers.sim.measure import label_map_metrics, label_map_shares
 from edge.garden.calibration import (
     TABLE_II_1L,
     TABLE_II_1L_TOTALS,
@@ -32,6 +32,7 @@ from edge.garden.calibration import (
     CycleSummary,
     LossWeights,
     Measure,
+    Shares,
     apply,
     comparison_table,
     evaluate,
@@ -39,23 +40,26 @@ from edge.garden.calibration import (
     free_parameters,
     protocol_scenarios,
 )
-from edge.garden.cuts import cut_effect
+from edge.garden.cuts import ROTARY_NEIGHBOUR_TAKE, ROTARY_TARGET_TAKE, cut_effect
 from edge.garden.policy import make_policy
 from edge.garden.types import DATA, ParameterSet, load_parameter_set, parameter_set_json
 
 MEASURES: dict[str, Measure | None] = {"image": label_map_metrics, "disks": None}
+# what the analytic policy judges over-representation on when gardens are measured so
+SHARES: dict[str, Shares | None] = {"image": label_map_shares, "disks": None}
 
 
-def validate(params: ParameterSet, scenarios: int, seed: int, measure: Measure | None = None
-             ) -> tuple[str, dict[str, CycleSummary]]:
+def validate(params: ParameterSet, scenarios: int, seed: int, measure: Measure | None = None,
+             shares: Shares | None = None) -> tuple[str, dict[str, CycleSummary]]:
     """The side-by-side table on held-out cycles: no pruning, and the set's analytic policy with
     the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut; and the
-    summaries by name. Final gardens measured by `measure` (None: disks)."""
+    summaries by name. Final gardens measured by `measure` (None: disks); the policy judges
+    over-representation on `shares` (None: the disks'), as the service on its image."""
     held_out = protocol_scenarios(scenarios, seed=seed)
     none = evaluate(params, held_out, measure=measure)
     analytic = make_policy("analytic", params)
     pruned = {f"analytic {c}": evaluate(params, held_out, analytic, cut=cut_effect(c),
-                                        measure=measure)
+                                        measure=measure, shares=shares)
               for c in ("rotary", "ideal")}
     return comparison_table(none, pruned), {"none": none, **pruned}
 
@@ -68,18 +72,21 @@ def summary_doc(summary: CycleSummary) -> dict[str, object]:
 
 
 def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[int],
-                   measure: Measure | None = None) -> str:
+                   measure: Measure | None = None, shares: Shares | None = None) -> str:
     """Day-60 diversity and coverage of the analytic policy on held-out cycles for rotary
-    cuts (reach and neighbour damage as packaged) with each number of recovery days: how
-    much the 1R comparison rests on that one value."""
+    cuts (reach and rates as packaged) with each healing time of a plant that lost a leaf
+    (the twin's leaf regrowth time, 10 days; the simulator's cut heals for it times the share
+    of cuts that take leaves): how much the 1R comparison rests on that one value."""
     held_out = protocol_scenarios(scenarios, seed=seed)
-    lines = [f"{'recovery days':>13}{'diversity':>11}{'coverage':>10}{'prunes':>8}"
+    lines = [f"{'healing days':>13}{'diversity':>11}{'coverage':>10}{'prunes':>8}"
              f"   (paper 1R: {TABLE_II_1R_TOTALS['diversity']:.3f}"
              f" / {TABLE_II_1R_TOTALS['coverage']:.3f}, {TABLE_II_1R_TOTALS['prunes']})"]
     for d in days:
-        cut = dataclasses.replace(cut_effect("rotary"), recovery_days=d)
+        cut = dataclasses.replace(cut_effect("rotary"),
+                                  recovery_days=round(ROTARY_TARGET_TAKE * d),
+                                  neighbour_recovery_days=round(ROTARY_NEIGHBOUR_TAKE * d))
         s = evaluate(params, held_out, make_policy("analytic", params), cut=cut,
-                     measure=measure)
+                     measure=measure, shares=shares)
         lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}")
     return "\n".join(lines)
 
@@ -119,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="diversity and coverage error that costs nothing in the loss")
     ap.add_argument("--type-limit", type=float, default=None,
                     help="per-type error beyond which the loss rises 100 times as steeply")
+    ap.add_argument("--first-weight", type=float, default=0.0,
+                    help="weight of the first cycle's own loss (the paper-20 placement; with"
+                         " --seed 1, the demo's garden) added to the mean's")
     ap.add_argument("--measure", choices=sorted(MEASURES), default="image",
                     help="how final gardens are measured: the twin's label map (as the paper's"
                          " images) or the simulator's disks")
@@ -131,10 +141,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--validation-seed", type=int, default=1000,
                     help="first seed of the held-out cycles (the fit's are --seed onwards)")
     ap.add_argument("--recovery-sweep", type=day_list, metavar="DAYS",
-                    help="also run the rotary protocol with these recovery days (e.g. 0,5,10,15)")
+                    help="also run the rotary protocol with these healing days of a plant that"
+                         " lost a leaf (e.g. 0,5,10,15)")
     args = ap.parse_args(argv)
-    if min(args.type_margin, args.totals_margin) < 0 or args.totals_weight < 0:
-        ap.error("--type-margin, --totals-margin and --totals-weight must be >= 0")
+    if min(args.type_margin, args.totals_margin, args.totals_weight, args.first_weight) < 0:
+        ap.error("--type-margin, --totals-margin, --totals-weight and --first-weight must be"
+                 " >= 0")
     if args.type_limit is not None and args.type_limit <= args.type_margin:
         ap.error(f"--type-limit ({args.type_limit}) must exceed --type-margin"
                  f" ({args.type_margin})")
@@ -151,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
 
         weights = LossWeights(args.totals_weight, args.type_margin, args.totals_margin,
-                              args.type_limit)
+                              args.type_limit, args.first_weight)
         result = fit(base, start, scenarios, args.generations, seed=args.seed,
                      workers=args.workers, popsize=args.popsize, sigma0=args.sigma,
                      progress=progress, weights=weights, measure=measure)
@@ -187,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             "type_margin": args.type_margin,
             "totals_margin": args.totals_margin,
             "type_limit": args.type_limit,
+            "first_weight": args.first_weight,
             "loss_history": [round(v, 6) for v in result.history],
             "target_1L": {**TABLE_II_1L, **TABLE_II_1L_TOTALS},
             "achieved": {**{k: round(v, 4) for k, v in achieved.normalised.items()},
@@ -215,12 +228,15 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\nvalidation on held-out seeds and placements"
           f" ({args.validation_scenarios} cycles each):")
-    table, summaries = validate(params, args.validation_scenarios, args.validation_seed, measure)
+    shares = SHARES[args.measure]
+    table, summaries = validate(params, args.validation_scenarios, args.validation_seed, measure,
+                                shares)
     print(table)
     if not args.validate_only or args.record:
         # the held-out figures go into the fit's provenance
         record = {"cycles": args.validation_scenarios, "first_seed": args.validation_seed,
                   "measure": args.measure,
+                  "policy_judges": "label map" if shares is not None else "disks",
                   **{k: summary_doc(v) for k, v in summaries.items()}}
         params = params.replace(fit={**(params.fit or {}), "validation_held_out": record})
         args.out.write_text(parameter_set_json(params))
@@ -228,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.recovery_sweep:
         print("\nrotary protocol by recovery days (same held-out cycles):")
         print(recovery_sweep(params, args.validation_scenarios, args.validation_seed,
-                             args.recovery_sweep, measure))
+                             args.recovery_sweep, measure, shares))
     return 0
 
 

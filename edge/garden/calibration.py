@@ -40,6 +40,7 @@ TABLE_II_1R = {"kale": 0.102, "turnip": 0.043, "borage": 0.076, "swiss_chard": 0
 TABLE_II_1R_TOTALS = {"diversity": 0.970, "coverage": 0.784, "prunes": 42, "sessions": 6}
 
 Measure = Callable[[GardenState, int], GardenMetrics]
+Shares = Callable[[GardenState, int], Mapping[str, float]]
 """How a cycle's final garden is measured, from its state and the cycle's seed: by default
 the simulator's own 1 cm disk canopy; the paper measured overhead images (the twin's
 `drivers.sim.measure.label_map_metrics`). Module-level, so worker processes can run it."""
@@ -75,7 +76,8 @@ class FreeParameter:
 def free_parameters(base: ParameterSet) -> list[FreeParameter]:
     """Per type: c1, max radius, germination and maturation (means); the water constants
     that the base's mechanics use (soil depth and irrigation radius not with AlphaGardenSim's
-    doses, which add a fixed gain in fixed rings)."""
+    doses, which add a fixed gain in fixed rings). Maturation may end up to 20 days later
+    than the catalogue's: a fit from 10 pressed most types against that bound."""
     catalog = plant_catalog()
     out: list[FreeParameter] = []
     for t in catalog.types:
@@ -86,12 +88,12 @@ def free_parameters(base: ParameterSet) -> list[FreeParameter]:
             FreeParameter(("types", t.name, "germination_days"),
                           max(2.0, g.germination_days[0] - 4), g.germination_days[0] + 4),
             FreeParameter(("types", t.name, "maturation_days"),
-                          g.maturation_days[0] - 10, g.maturation_days[0] + 10),
+                          g.maturation_days[0] - 10, g.maturation_days[0] + 20),
         ]
     if base.mechanics != "alphagarden":  # AlphaGardenSim's doses use neither
         out += [FreeParameter(("water", "soil_depth_cm"), 2.0, 30.0, log=True),
                 FreeParameter(("water", "irrigation_outer_radius_cm"), 8.0, 25.0)]
-    out.append(FreeParameter(("water", "evaporation_watered_vwc"), 0.005, 0.05, log=True))
+    out.append(FreeParameter(("water", "evaporation_watered_vwc"), 0.001, 0.05, log=True))
     return out
 
 
@@ -166,18 +168,32 @@ def summarise(results: Sequence[CycleResult], placements: Sequence[Placement],
     )
 
 
-def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
-             policy: Policy | None = None, days: int = 60,
-             cut: CutEffect | None = None, measure: Measure | None = None) -> CycleSummary:
-    """Day-`days` metrics averaged over the scenarios, pruning from day 30 every 5 days;
-    the final gardens measured by `measure` (default: the simulator's disks)."""
+def run_scenarios(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
+                  policy: Policy | None = None, days: int = 60, cut: CutEffect | None = None,
+                  measure: Measure | None = None, shares: Shares | None = None
+                  ) -> tuple[list[CycleResult], list[GardenMetrics]]:
+    """Each scenario's cycle, pruning from day 30 every 5 days (over-representation judged
+    on `shares`, default the disks'), and its day-`days` garden measured by `measure`
+    (default: the simulator's disks)."""
     policy = policy or Policy()
     results = [run_cycle(pl, params, policy, seed=s, days=days,
-                         schedule=PruningSchedule(30, 5, days), cut=cut) for pl, s in scenarios]
-    finals = None
-    if measure is not None:
-        finals = [measure(r.final_state, s) for r, (_, s) in zip(results, scenarios, strict=True)
-                  if r.final_state is not None]
+                         schedule=PruningSchedule(30, 5, days), cut=cut, shares=shares)
+               for pl, s in scenarios]
+    if measure is None:
+        return results, [r.final for r in results]
+    finals = [measure(r.final_state, s) for r, (_, s) in zip(results, scenarios, strict=True)
+              if r.final_state is not None]
+    return results, finals
+
+
+def evaluate(params: ParameterSet, scenarios: Sequence[tuple[Placement, int]],
+             policy: Policy | None = None, days: int = 60,
+             cut: CutEffect | None = None, measure: Measure | None = None,
+             shares: Shares | None = None) -> CycleSummary:
+    """Day-`days` metrics averaged over the scenarios, pruning from day 30 every 5 days
+    (over-representation judged on `shares`, default the disks'); the final gardens
+    measured by `measure` (default: the simulator's disks)."""
+    results, finals = run_scenarios(params, scenarios, policy, days, cut, measure, shares)
     return summarise(results, [pl for pl, _ in scenarios], finals)
 
 
@@ -190,13 +206,16 @@ class LossWeights:
     the issue's tolerances (0.03, 0.03 and 0.05) instead of trading one type against another.
     A per-type error beyond `type_limit` costs 100 times its excess squared on top, a wall
     that keeps every type inside the tolerance while the totals use the slack. The totals
-    count `totals_weight` times the per-type sum.
+    count `totals_weight` times the per-type sum. `first_weight` > 0 adds that many times
+    the same loss of the first scenario alone (the paper-20 placement; with the demo's seed,
+    the demo's own garden), so that one garden is held to the table as well as the mean.
     """
 
     totals_weight: float = 0.5
     type_margin: float = 0.0
     totals_margin: float = 0.0
     type_limit: float | None = None
+    first_weight: float = 0.0
 
 
 def loss_1l(summary: CycleSummary, weights: LossWeights | None = None) -> float:
@@ -218,7 +237,13 @@ def loss_1l(summary: CycleSummary, weights: LossWeights | None = None) -> float:
 def _objective(args: tuple[ParameterSet, list[FreeParameter], list[float],
                            list[tuple[Placement, int]], LossWeights, Measure | None]) -> float:
     base, space, values, scenarios, weights, measure = args
-    return loss_1l(evaluate(apply(base, space, values), scenarios, measure=measure), weights)
+    results, finals = run_scenarios(apply(base, space, values), scenarios, measure=measure)
+    placements = [pl for pl, _ in scenarios]
+    loss = loss_1l(summarise(results, placements, finals), weights)
+    if weights.first_weight > 0:
+        first = summarise(results[:1], placements[:1], finals[:1])
+        loss += weights.first_weight * loss_1l(first, weights)
+    return loss
 
 
 @dataclass

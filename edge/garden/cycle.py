@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,10 +55,14 @@ def run_cycle(
     days: int = 60,
     schedule: PruningSchedule | None = None,
     cut: CutEffect | None = None,
+    shares: Callable[[GardenState, int], Mapping[str, float]] | None = None,
 ) -> CycleResult:
     """Grow `placement` for `days` days, pruning on the schedule's days (by default the
     parameter set's protocol, PruningSchedule.for_params) as `policy` decides;
     `cut` is what each cut does beyond the rate (default: AlphaGardenSim's ideal cut).
+    `shares(state, seed)`, when given, is each type's share of the canopy that the policy
+    judges over-representation on (the service: the day's overhead label map), instead of
+    the disks'.
 
     The garden (plant parameters, soil, evaporation) depends on `seed` only, so different
     policies with the same seed start from identical gardens.
@@ -72,7 +77,9 @@ def run_cycle(
     for _ in range(days):
         sim.step()
         if schedule.is_prune_day(sim.day):
-            for decision in policy.decide(sim.state(), sim, policy_rng):
+            state = sim.state()
+            judged = shares(state, seed) if shares is not None else None
+            for decision in policy.decide(state, sim, policy_rng, shares=judged):
                 done = cut_plant(sim, decision.plant_id, decision.rate, cut)
                 result.prunes.append(PruneRecord(sim.day, decision, done.radius_before_cm,
                                                  done.radius_after_cm, done.neighbours_hit))

@@ -155,3 +155,20 @@ def test_the_tool_refuses_bad_options_with_the_reason(args, message, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--validate-only", *args])
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_first_weight_adds_the_first_cycles_own_loss():
+    from edge.garden import calibration
+    from edge.garden.calibration import CycleSummary, _objective
+
+    base = load_parameter_set("calibrated")
+    space = free_parameters(base)
+    scenarios = protocol_scenarios(2, seed=1)
+    args = (base, space, current_values(base, space), scenarios, LossWeights(), None)
+    plain = _objective(args)
+    weighted = _objective((*args[:4], LossWeights(first_weight=2.0), None))
+    results, finals = calibration.run_scenarios(base, scenarios)
+    first = calibration.summarise(results[:1], [scenarios[0][0]], finals[:1])
+    assert isinstance(first, CycleSummary)
+    assert weighted == pytest.approx(plain + 2.0 * loss_1l(first))
+    assert weighted > plain

@@ -104,7 +104,7 @@ def test_search_looks_ahead_with_the_tools_cut():
 
     params = load_parameter_set("research")
     state = _dominated_state()
-    assert make_policy("search", params, cut_effect("rotary")).cut.recovery_days == 10
+    assert make_policy("search", params, cut_effect("rotary")).cut.recovery_days == 8
     assert make_policy("search", params).cut.recovery_days == 0
     reasons = {}
     for tool in ("ideal", "rotary"):
@@ -113,3 +113,33 @@ def test_search_looks_ahead_with_the_tools_cut():
         reasons[tool] = planned[0].reason.split("scored ")[1].split(";")[0]
     # a healing plant does not regrow in the look-ahead: the same rate scores differently
     assert reasons["ideal"] != reasons["rotary"]
+
+
+def test_a_cycle_judges_over_representation_on_the_shares_it_is_given():
+    from drivers.sim.measure import label_map_shares
+
+    params = load_parameter_set("calibrated")
+    placement = load_placement("paper-20")
+    calls: list[tuple[int, int]] = []
+
+    def image(state: GardenState, seed: int) -> dict[str, float]:
+        calls.append((state.day, seed))
+        return label_map_shares(state, seed, px_per_cm=2.0)
+
+    schedule = PruningSchedule(30, 10, 50)
+    policy = make_policy("analytic", params)
+    judged = run_cycle(placement, params, policy, seed=1, days=50, schedule=schedule,
+                       shares=image)
+    assert calls == [(30, 1), (40, 1)]  # once each prune day (30, 40), with the cycle's seed
+    by_disks = run_cycle(placement, params, policy, seed=1, days=50, schedule=schedule)
+    assert judged.prunes and by_disks.prunes
+    assert ({(r.day, r.decision.plant_id) for r in judged.prunes}
+            != {(r.day, r.decision.plant_id) for r in by_disks.prunes})
+    # only the type the shares call over-represented is cut; with no canopy, nothing is
+    only_kale = run_cycle(placement, params, policy, seed=1, days=50, schedule=schedule,
+                          shares=lambda state, seed: {"kale": 1.0})
+    assert only_kale.prunes and all(r.decision.reason.startswith("kale over")
+                                    for r in only_kale.prunes)
+    empty = run_cycle(placement, params, policy, seed=1, days=50, schedule=schedule,
+                      shares=lambda state, seed: {})
+    assert empty.prunes == []

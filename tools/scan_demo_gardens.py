@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+"""Which seeds of the demo's garden (the paper-20 placement) grow like the paper's 1L.
+
+For each seed, grows the paper-20 placement for 60 days without pruning in the simulator
+(the calibrated set by default, protocol watering) and measures its day-60 garden from the
+twin's exact label map, as the paper measured Table II. Prints the seed's diversity,
+coverage and largest per-type error against 1L, and whether it lies within the issue's
+tolerances (0.03 per type and on diversity, 0.05 on coverage); then how many seeds did.
+The demo (`polyprune demo --seed N`) grows the same garden in the twin, watered by its tools.
+
+    python tools/scan_demo_gardens.py --seeds 1-200
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from drivers.sim.measure import label_map_metrics
+from edge.garden.calibration import TABLE_II_1L, TABLE_II_1L_TOTALS, evaluate
+from edge.garden.state import load_placement
+from edge.garden.types import load_parameter_set
+
+TYPE_TOLERANCE = 0.03
+DIVERSITY_TOLERANCE = 0.03
+COVERAGE_TOLERANCE = 0.05
+
+
+def seed_range(text: str) -> range:
+    try:
+        first, _, last = text.partition("-")
+        seeds = range(int(first), int(last or first) + 1)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a seed range like 1-200: {text!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"empty seed range: {text!r}")
+    return seeds
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=seed_range, default=seed_range("1-50"))
+    ap.add_argument("--params", default="calibrated")
+    ap.add_argument("--placement", default="paper-20")
+    args = ap.parse_args(argv)
+    params = load_parameter_set(args.params)
+    placement = load_placement(args.placement)
+    print(f"{'seed':>6}{'diversity':>11}{'coverage':>10}{'worst type':>16}{'error':>8}  within")
+    within = []
+    for seed in args.seeds:
+        s = evaluate(params, [(placement, seed)], measure=label_map_metrics)
+        errors = {n: s.normalised[n] - v for n, v in TABLE_II_1L.items()}
+        worst = max(errors, key=lambda n: abs(errors[n]))
+        ok = (abs(errors[worst]) <= TYPE_TOLERANCE
+              and abs(s.diversity - TABLE_II_1L_TOTALS["diversity"]) <= DIVERSITY_TOLERANCE
+              and abs(s.coverage - TABLE_II_1L_TOTALS["coverage"]) <= COVERAGE_TOLERANCE)
+        if ok:
+            within.append(seed)
+        print(f"{seed:>6}{s.diversity:>11.3f}{s.coverage:>10.3f}{worst:>16}"
+              f"{errors[worst]:>+8.3f}  {'yes' if ok else 'no'}", flush=True)
+    print(f"{len(within)} of {len(args.seeds)} seeds within 1L's tolerances"
+          f" ({args.params} set, {args.placement}): {', '.join(map(str, within)) or 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
