@@ -67,6 +67,8 @@ def validate(params: ParameterSet, scenarios: int, seed: int, measure: Measure |
 def summary_doc(summary: CycleSummary) -> dict[str, object]:
     """A summary as the data file records it (rounded)."""
     return {"diversity": round(summary.diversity, 4), "coverage": round(summary.coverage, 4),
+            "worst_diversity": round(summary.worst_diversity, 4),
+            "worst_coverage": round(summary.worst_coverage, 4),
             "prunes": round(summary.prunes, 1),
             "normalised": {k: round(v, 4) for k, v in summary.normalised.items()}}
 
@@ -79,6 +81,7 @@ def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[i
     of cuts that take leaves): how much the 1R comparison rests on that one value."""
     held_out = protocol_scenarios(scenarios, seed=seed)
     lines = [f"{'healing days':>13}{'diversity':>11}{'coverage':>10}{'prunes':>8}"
+             f"{'worst div':>11}{'worst cov':>11}"
              f"   (paper 1R: {TABLE_II_1R_TOTALS['diversity']:.3f}"
              f" / {TABLE_II_1R_TOTALS['coverage']:.3f}, {TABLE_II_1R_TOTALS['prunes']})"]
     for d in days:
@@ -87,7 +90,8 @@ def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[i
                                   neighbour_recovery_days=round(ROTARY_NEIGHBOUR_TAKE * d))
         s = evaluate(params, held_out, make_policy("analytic", params), cut=cut,
                      measure=measure, shares=shares)
-        lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}")
+        lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}"
+                     f"{s.worst_diversity:>11.3f}{s.worst_coverage:>11.3f}")
     return "\n".join(lines)
 
 

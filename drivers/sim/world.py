@@ -19,7 +19,8 @@ water the nozzle gives them, and lose the leaves a tool reaches.
   r' = r * sqrt(1 - removed blade area / drawn blade area). A new leaf grows in the place
   of a cut one `regrow_days` (10) later; the simulator regrows the radius meanwhile,
   except after a torn cut: a plant that lost a leaf to the rotary pruner does not grow for
-  the cut model's `recovery_days` (10; the shears' 0), as in `edge.garden.cuts`.
+  the cut model's `recovery_days` (10; the shears' 0). The simulator's own rotary cut
+  (`edge.garden.cuts`) is this cut's average, measured by `tools/measure_rotary_cut.py`.
 - The tools' difference (seed paper section VIII, Table I): the rotary pruner's spinning
   blades reach 4 cm around the tip and take a reached leaf 80 % of the time (it completes
   more cuts, and takes neighbouring leaves too); the shears' jaws reach 2 cm and take a

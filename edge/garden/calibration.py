@@ -142,6 +142,8 @@ class CycleSummary:
     prunes: float
     sessions: float
     chosen_types: dict[str, float]
+    worst_diversity: float = math.nan  # the lowest of the cycles
+    worst_coverage: float = math.nan
 
 
 def summarise(results: Sequence[CycleResult], placements: Sequence[Placement],
@@ -165,6 +167,8 @@ def summarise(results: Sequence[CycleResult], placements: Sequence[Placement],
         prunes=float(np.mean([len(r.prunes) for r in results])),
         sessions=float(np.mean([r.prune_sessions for r in results])),
         chosen_types=chosen,
+        worst_diversity=float(min(m.diversity for m in finals)),
+        worst_coverage=float(min(m.coverage for m in finals)),
     )
 
 
@@ -355,7 +359,8 @@ def fit(
 
 def comparison_table(no_prune: CycleSummary, pruned: Mapping[str, CycleSummary]) -> str:
     """Per type: paper 1L / simulated no-prune, paper 1R / each simulated pruned cycle (one
-    column per entry of `pruned`, named by its key); then totals, prunes and chosen types."""
+    column per entry of `pruned`, named by its key); then totals, the worst cycle's, prunes
+    and chosen types."""
     names = list(pruned)
     widths = [max(10, len(n) + 2) for n in names]
     head = f"{'plant type':<15}{'paper 1L':>10}{'sim none':>10}{'paper 1R':>10}" + "".join(
@@ -375,6 +380,9 @@ def comparison_table(no_prune: CycleSummary, pruned: Mapping[str, CycleSummary])
         lines.append(row(key.upper(), f"{TABLE_II_1L_TOTALS[key]:.3f}",
                          f"{getattr(no_prune, key):.3f}", f"{TABLE_II_1R_TOTALS[key]:.3f}",
                          [f"{getattr(s, key):.3f}" for s in pruned.values()]))
+    for key in ("diversity", "coverage"):
+        lines.append(row(f"worst {key}", "", f"{getattr(no_prune, 'worst_' + key):.3f}", "",
+                         [f"{getattr(s, 'worst_' + key):.3f}" for s in pruned.values()]))
     for key in ("prunes", "sessions"):
         lines.append(row(key, "", "", f"{TABLE_II_1R_TOTALS[key]:d}",
                          [f"{getattr(s, key):.1f}" for s in pruned.values()]))

@@ -135,9 +135,13 @@ def test_the_tool_prints_the_validation_and_the_recovery_sweep(capsys, tmp_path)
                  "2", "--validation-seed", "3000", "--recovery-sweep", "0,10"]) == 0
     recorded = load_parameter_set(str(copy)).fit["validation_held_out"]
     assert recorded["cycles"] == 2 and recorded["first_seed"] == 3000
+    # the rotary protocol's policy judges on the label map, as the service on its image
+    assert recorded["policy_judges"] == "label map"
+    rotary = recorded["analytic rotary"]
+    assert rotary["worst_diversity"] <= rotary["diversity"]
     assert 0 < recorded["analytic rotary"]["coverage"] < recorded["none"]["coverage"]
     out = capsys.readouterr().out
-    assert "analytic rotary" in out and "DIVERSITY" in out
+    assert "analytic rotary" in out and "DIVERSITY" in out and "worst diversity" in out
     sweep = out.split("by recovery days")[1].splitlines()
     rows = [line.split() for line in sweep if line.strip()[:2].strip().isdigit()]
     assert [r[0] for r in rows] == ["0", "10"]
@@ -172,3 +176,16 @@ def test_the_first_weight_adds_the_first_cycles_own_loss():
     assert isinstance(first, CycleSummary)
     assert weighted == pytest.approx(plain + 2.0 * loss_1l(first))
     assert weighted > plain
+
+
+def test_the_demo_garden_scan_reports_each_seed_against_1l(capsys):
+    from tools.scan_demo_gardens import main
+
+    assert main(["--seeds", "1-2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = [line.split() for line in out[1:3]]
+    assert [r[0] for r in rows] == ["1", "2"]
+    for row in rows:
+        assert 0 < float(row[1]) <= 1 and 0 < float(row[2]) <= 1
+        assert row[3] in TABLE_II_1L and row[5] in ("yes", "no")
+    assert out[-1].startswith(tuple(f"{k} of 2 seeds within 1L's tolerances" for k in "012"))
