@@ -183,9 +183,9 @@ def main(argv: list[str] | None = None) -> int:
             + (" the twin's overhead label map, as the paper measured its images."
                if measure is not None else " the simulator's disk canopy.")
             + " Separable CMA-ES over per-type c1, max radius,"
-            " germination and maturation means and the water model's soil depth, irrigation"
-            f" radius and evaporation, starting from the {start.name!r} set; fixed values from"
-            f" the {base.name!r} set."
+            " germination and maturation means, one scale of every type's spreads (the sd of"
+            " max radius, germination and maturation) and the watered cells' evaporation,"
+            f" starting from the {start.name!r} set; fixed values from the {base.name!r} set."
         )
         # the fitted set keeps the base's mechanics but prunes on the paper's days, as the
         # protocol it was fitted and validated on

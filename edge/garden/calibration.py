@@ -46,6 +46,13 @@ the simulator's own 1 cm disk canopy; the paper measured overhead images (the tw
 `drivers.sim.measure.label_map_metrics`). Module-level, so worker processes can run it."""
 
 
+SPREAD_PATH = ("types", "spread_scale")
+"""The free parameter that scales every type's spread (the sd of max radius, germination and
+maturation days) from the base set's: how far one garden's plants of a type stray from the
+type's means, which sets how far each garden's mix strays from the mean garden."""
+SPREAD_KEYS = ("max_radius_cm", "germination_days", "maturation_days")
+
+
 @dataclass(frozen=True)
 class FreeParameter:
     """One fitted parameter: where it lives in the parameter set and its plausible range."""
@@ -58,6 +65,10 @@ class FreeParameter:
     @property
     def name(self) -> str:
         return ".".join(self.path)
+
+    @property
+    def is_spread(self) -> bool:
+        return self.path == SPREAD_PATH
 
     def to_value(self, u: float) -> float:
         """Map u in 0..1 onto the range (log-uniform when `log`)."""
@@ -74,7 +85,8 @@ class FreeParameter:
 
 
 def free_parameters(base: ParameterSet) -> list[FreeParameter]:
-    """Per type: c1, max radius, germination and maturation (means); the water constants
+    """Per type: c1, max radius, germination and maturation (means); one scale of every
+    type's spreads (`SPREAD_PATH`); the water constants
     that the base's mechanics use (soil depth and irrigation radius not with AlphaGardenSim's
     doses, which add a fixed gain in fixed rings). Maturation may end up to 20 days later
     than the catalogue's: a fit from 10 pressed most types against that bound."""
@@ -94,6 +106,7 @@ def free_parameters(base: ParameterSet) -> list[FreeParameter]:
         out += [FreeParameter(("water", "soil_depth_cm"), 2.0, 30.0, log=True),
                 FreeParameter(("water", "irrigation_outer_radius_cm"), 8.0, 25.0)]
     out.append(FreeParameter(("water", "evaporation_watered_vwc"), 0.001, 0.05, log=True))
+    out.append(FreeParameter(SPREAD_PATH, 0.1, 1.5))
     return out
 
 
@@ -102,6 +115,11 @@ def apply(base: ParameterSet, space: Sequence[FreeParameter], values: Sequence[f
     """A copy of `base` with the free parameters set (means; spreads kept)."""
     doc = parameter_set_doc(base)
     for p, v in zip(space, values, strict=True):
+        if p.is_spread:
+            for t in doc["types"].values():
+                for key in SPREAD_KEYS:
+                    t[key] = (t[key][0], t[key][1] * v)
+            continue
         node = doc
         for key in p.path[:-1]:
             node = node[key]
@@ -111,15 +129,29 @@ def apply(base: ParameterSet, space: Sequence[FreeParameter], values: Sequence[f
     return parameter_set_from_doc(doc, f"parameter set {name!r}")
 
 
-def current_values(params: ParameterSet, space: Sequence[FreeParameter]) -> list[float]:
+def current_values(params: ParameterSet, space: Sequence[FreeParameter],
+                   base: ParameterSet | None = None) -> list[float]:
+    """The free parameters' values in `params`; the spread scale is its spreads over
+    `base`'s (1 without a base)."""
     doc = parameter_set_doc(params)
     values = []
     for p in space:
+        if p.is_spread:
+            values.append(_spread_scale(params, base) if base is not None else 1.0)
+            continue
         node = doc
         for key in p.path:
             node = node[key]
         values.append(float(node[0] if isinstance(node, (tuple, list)) else node))
     return values
+
+
+def _spread_scale(params: ParameterSet, base: ParameterSet) -> float:
+    """Mean ratio of `params`' spreads to `base`'s (over the spreads `base` has)."""
+    ratios = [getattr(params.types[n], key)[1] / getattr(b, key)[1]
+              for n, b in base.types.items() for key in SPREAD_KEYS
+              if getattr(b, key)[1] > 0 and n in params.types]
+    return float(np.mean(ratios)) if ratios else 1.0
 
 
 def protocol_scenarios(count: int, seed: int = 0) -> list[tuple[Placement, int]]:
@@ -334,7 +366,7 @@ def fit(
     """Minimise the 1L loss from `start`'s values, the final gardens measured by `measure`
     (default: the simulator's disks); `base` supplies everything not fitted."""
     space = free_parameters(base)
-    x0 = np.clip([p.to_unit(v) for p, v in zip(space, current_values(start, space),
+    x0 = np.clip([p.to_unit(v) for p, v in zip(space, current_values(start, space, base),
                                                strict=True)], 0.0, 1.0)
     scen = list(scenarios)
 

@@ -23,13 +23,21 @@ def test_free_parameters_round_trip_through_a_parameter_set():
     base = load_parameter_set("research")
     space = free_parameters(base)
     # AlphaGardenSim's doses use neither the soil depth nor the irrigation radius
-    assert len(space) == 41 and "water.soil_depth_cm" not in {p.name for p in space}
+    assert len(space) == 42 and "water.soil_depth_cm" not in {p.name for p in space}
     own = base.replace(mechanics="polyprune")
-    assert len(free_parameters(own)) == 43
+    assert len(free_parameters(own)) == 44
     values = [p.to_value(0.3) for p in space]
     fitted = apply(base, space, values, name="x")
-    assert current_values(fitted, space) == pytest.approx(values)
-    assert fitted.name == "x" and fitted.types["kale"].max_radius_cm[1] == 7  # spread kept
+    assert current_values(fitted, space, base) == pytest.approx(values)
+    # the spreads are scaled by one factor, c1's none stays none
+    scale = values[-1]
+    assert space[-1].name == "types.spread_scale" and 0.1 < scale < 1.5
+    assert fitted.name == "x" and fitted.types["kale"].max_radius_cm[1] == pytest.approx(
+        7 * scale)
+    assert fitted.types["kale"].germination_days[1] == pytest.approx(
+        base.types["kale"].germination_days[1] * scale)
+    assert fitted.types["kale"].c1[1] == base.types["kale"].c1[1]
+    assert current_values(base, space)[-1] == 1.0
     for p in space:
         assert p.to_unit(p.to_value(0.7)) == pytest.approx(0.7)
 
