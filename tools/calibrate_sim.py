@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
 """Calibrate the growth simulator to the real garden (seed paper, Table II).
 
-Fits per-type growth constant, maximum radius, germination and maturation (means) and the
-water model's constants so that a no-pruning cycle of the paper's protocol reproduces Table
-II's 1L column, averaged over several seeds and seed placements; then validates on held-out
-seeds and placements with the analytic policy against the 1R column. Writes the result as
+Fits per-type growth constant, maximum radius, germination and maturation (means), one
+scale of every type's spreads and the water model's constants so that a no-pruning cycle
+of the paper's protocol reproduces Table II's 1L column, averaged over several seeds and
+seed placements; then validates on held-out seeds and placements with the analytic policy
+against the 1R column. Writes the result as
 the named parameter set `calibrated` with the fit's provenance.
 
 By default every final garden is measured as the paper measured Table II, from the overhead
