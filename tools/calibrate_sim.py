@@ -19,7 +19,6 @@ simulator's 1 cm disk canopy instead.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime as dt
 import sys
 import time
@@ -41,7 +40,7 @@ from edge.garden.calibration import (
     free_parameters,
     protocol_scenarios,
 )
-from edge.garden.cuts import ROTARY_NEIGHBOUR_TAKE, ROTARY_TARGET_TAKE, cut_effect
+from edge.garden.cuts import cut_effect, rotary_cut_effect
 from edge.garden.policy import make_policy
 from edge.garden.types import DATA, ParameterSet, load_parameter_set, parameter_set_json
 
@@ -86,9 +85,7 @@ def recovery_sweep(params: ParameterSet, scenarios: int, seed: int, days: list[i
              f"   (paper 1R: {TABLE_II_1R_TOTALS['diversity']:.3f}"
              f" / {TABLE_II_1R_TOTALS['coverage']:.3f}, {TABLE_II_1R_TOTALS['prunes']})"]
     for d in days:
-        cut = dataclasses.replace(cut_effect("rotary"),
-                                  recovery_days=round(ROTARY_TARGET_TAKE * d),
-                                  neighbour_recovery_days=round(ROTARY_NEIGHBOUR_TAKE * d))
+        cut = rotary_cut_effect(regrow_days=d)
         s = evaluate(params, held_out, make_policy("analytic", params), cut=cut,
                      measure=measure, shares=shares)
         lines.append(f"{d:>13d}{s.diversity:>11.3f}{s.coverage:>10.3f}{s.prunes:>8.1f}"

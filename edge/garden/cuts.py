@@ -52,10 +52,10 @@ class CutEffect:
     neighbour_rate: float = 0.0
     tip_below_canopy_cm: float = 5.0
     target_rate: float | None = None  # None: the policy's rate
-    neighbour_recovery_days: int | None = None  # None: `recovery_days`
+    neighbour_recovery_days: int = 0
 
     def __post_init__(self) -> None:
-        if self.recovery_days < 0 or (self.neighbour_recovery_days or 0) < 0:
+        if min(self.recovery_days, self.neighbour_recovery_days) < 0:
             raise UserError(f"recovery days of the {self.tool} cut must be >= 0,"
                             f" got {self.recovery_days} and {self.neighbour_recovery_days}")
         if self.target_rate is not None and not 0 <= self.target_rate < 1:
@@ -73,13 +73,20 @@ ROTARY_TARGET_RATE = 0.069
 ROTARY_NEIGHBOUR_TAKE = 0.68
 ROTARY_NEIGHBOUR_RATE = 0.075
 
+
+
+def rotary_cut_effect(regrow_days: int = LEAF_REGROW_DAYS) -> CutEffect:
+    """The simulator's rotary cut, the twin's on average, for a leaf regrowth time of
+    `regrow_days`: a plant heals that long times the share of cuts that take its leaves."""
+    return CutEffect("rotary", round(ROTARY_TARGET_TAKE * regrow_days), ROTARY_REACH_CM,
+                     ROTARY_NEIGHBOUR_RATE, target_rate=ROTARY_TARGET_RATE,
+                     neighbour_recovery_days=round(ROTARY_NEIGHBOUR_TAKE * regrow_days))
+
+
 CUT_EFFECTS: dict[str, CutEffect] = {
     # AlphaGardenSim's cut: the chosen plant's radius shrinks by the rate, nothing else
     "ideal": CutEffect("ideal"),
-    "rotary": CutEffect("rotary", round(ROTARY_TARGET_TAKE * LEAF_REGROW_DAYS),
-                        ROTARY_REACH_CM, ROTARY_NEIGHBOUR_RATE,
-                        target_rate=ROTARY_TARGET_RATE,
-                        neighbour_recovery_days=round(ROTARY_NEIGHBOUR_TAKE * LEAF_REGROW_DAYS)),
+    "rotary": rotary_cut_effect(),
     "shears": CutEffect("shears"),
 }
 
@@ -195,8 +202,7 @@ def cut_plant(sim: GardenSimulator, plant_id: str, rate: float, effect: CutEffec
     before = sim.radius_cm(plant_id)
     after = sim.prune(plant_id, rate=rate if effect.target_rate is None else effect.target_rate,
                       recovery_days=effect.recovery_days)
-    neighbour_days = (effect.recovery_days if effect.neighbour_recovery_days is None
-                      else effect.neighbour_recovery_days)
     for neighbour in hit:
-        sim.prune(neighbour, rate=effect.neighbour_rate, recovery_days=neighbour_days)
+        sim.prune(neighbour, rate=effect.neighbour_rate,
+                  recovery_days=effect.neighbour_recovery_days)
     return CutOutcome(before, after, tuple(hit))

@@ -15,6 +15,7 @@ from edge.garden.cuts import (
     neighbours_hit,
     plants_in_reach,
     prune_point,
+    rotary_cut_effect,
 )
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import Bed, Disk, GardenState, Placement, Plant, Stage
@@ -77,7 +78,12 @@ def test_cut_plant_prunes_the_plant_and_its_neighbours_and_they_heal():
     assert sims["rotary"].radius_cm("b") == pytest.approx(rotary.radius_after_cm)  # healing
     assert sims["ideal"].radius_cm("b") > ideal.radius_after_cm
     rotary_effect = cut_effect("rotary")
+    assert rotary_effect == rotary_cut_effect()
     assert rotary_effect.recovery_days == 8 and rotary_effect.neighbour_recovery_days == 7
+    # the healing scales with the twin's leaf regrowth time; the rates do not
+    slow = rotary_cut_effect(regrow_days=20)
+    assert (slow.recovery_days, slow.neighbour_recovery_days) == (15, 14)
+    assert slow.target_rate == rotary_effect.target_rate
     sims["rotary"].run(6)  # the chosen plant grows again after its 8 days
     assert sims["rotary"].radius_cm("b") > rotary.radius_after_cm
 
@@ -87,6 +93,10 @@ def test_bad_cut_effects_are_refused_with_the_reason():
         cut_effect("saw")
     with pytest.raises(UserError, match="recovery days of the x cut"):
         CutEffect("x", recovery_days=-1)
+    with pytest.raises(UserError, match="recovery days of the x cut"):
+        CutEffect("x", neighbour_recovery_days=-2)
+    with pytest.raises(UserError, match="target rate must be 0-1"):
+        CutEffect("x", target_rate=1.0)
     with pytest.raises(UserError, match="reach of 0-50 cm"):
         CutEffect("x", reach_cm=80)
     assert set(CUT_EFFECTS) == {"ideal", "rotary", "shears"}
