@@ -32,7 +32,6 @@ from edge.garden.calibration import (
     CycleSummary,
     LossWeights,
     Measure,
-    Shares,
     apply,
     comparison_table,
     evaluate,
@@ -41,6 +40,7 @@ from edge.garden.calibration import (
     protocol_scenarios,
 )
 from edge.garden.cuts import cut_effect, rotary_cut_effect
+from edge.garden.cycle import Shares
 from edge.garden.policy import make_policy
 from edge.garden.types import DATA, ParameterSet, load_parameter_set, parameter_set_json
 

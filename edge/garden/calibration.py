@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.garden.cuts import CutEffect
-from edge.garden.cycle import CycleResult, run_cycle
+from edge.garden.cycle import CycleResult, Shares, run_cycle
 from edge.garden.metrics import GardenMetrics
 from edge.garden.placement import random_placement
 from edge.garden.policy import Policy, PruningSchedule
@@ -40,7 +40,6 @@ TABLE_II_1R = {"kale": 0.102, "turnip": 0.043, "borage": 0.076, "swiss_chard": 0
 TABLE_II_1R_TOTALS = {"diversity": 0.970, "coverage": 0.784, "prunes": 42, "sessions": 6}
 
 Measure = Callable[[GardenState, int], GardenMetrics]
-Shares = Callable[[GardenState, int], Mapping[str, float]]
 """How a cycle's final garden is measured, from its state and the cycle's seed: by default
 the simulator's own 1 cm disk canopy; the paper measured overhead images (the twin's
 `drivers.sim.measure.label_map_metrics`). Module-level, so worker processes can run it."""

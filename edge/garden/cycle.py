@@ -15,6 +15,11 @@ from edge.garden.sim import GardenSimulator
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 
+Shares = Callable[[GardenState, int], Mapping[str, float]]
+"""Each type's share of the canopy that a policy judges over-representation on, from a
+cycle's state and seed (the service's: the day's overhead label map,
+`drivers.sim.measure.label_map_shares`)."""
+
 
 @dataclass(frozen=True)
 class PruneRecord:
@@ -55,7 +60,7 @@ def run_cycle(
     days: int = 60,
     schedule: PruningSchedule | None = None,
     cut: CutEffect | None = None,
-    shares: Callable[[GardenState, int], Mapping[str, float]] | None = None,
+    shares: Shares | None = None,
 ) -> CycleResult:
     """Grow `placement` for `days` days, pruning on the schedule's days (by default the
     parameter set's protocol, PruningSchedule.for_params) as `policy` decides;
