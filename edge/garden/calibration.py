@@ -129,14 +129,14 @@ def apply(base: ParameterSet, space: Sequence[FreeParameter], values: Sequence[f
 
 
 def current_values(params: ParameterSet, space: Sequence[FreeParameter],
-                   base: ParameterSet | None = None) -> list[float]:
+                   base: ParameterSet) -> list[float]:
     """The free parameters' values in `params`; the spread scale is its spreads over
-    `base`'s (1 without a base)."""
+    `base`'s, the set `apply` scales."""
     doc = parameter_set_doc(params)
     values = []
     for p in space:
         if p.is_spread:
-            values.append(_spread_scale(params, base) if base is not None else 1.0)
+            values.append(_spread_scale(params, base))
             continue
         node = doc
         for key in p.path:
@@ -149,7 +149,7 @@ def _spread_scale(params: ParameterSet, base: ParameterSet) -> float:
     """Mean ratio of `params`' spreads to `base`'s (over the spreads `base` has)."""
     ratios = [getattr(params.types[n], key)[1] / getattr(b, key)[1]
               for n, b in base.types.items() for key in SPREAD_KEYS
-              if getattr(b, key)[1] > 0 and n in params.types]
+              if getattr(b, key)[1] > 0]
     return float(np.mean(ratios)) if ratios else 1.0
 
 

@@ -37,7 +37,7 @@ def test_free_parameters_round_trip_through_a_parameter_set():
     assert fitted.types["kale"].germination_days[1] == pytest.approx(
         base.types["kale"].germination_days[1] * scale)
     assert fitted.types["kale"].c1[1] == base.types["kale"].c1[1]
-    assert current_values(base, space)[-1] == 1.0
+    assert current_values(base, space, base)[-1] == 1.0
     for p in space:
         assert p.to_unit(p.to_value(0.7)) == pytest.approx(0.7)
 
@@ -176,7 +176,7 @@ def test_the_first_weight_adds_the_first_cycles_own_loss():
     base = load_parameter_set("calibrated")
     space = free_parameters(base)
     scenarios = protocol_scenarios(2, seed=1)
-    args = (base, space, current_values(base, space), scenarios, LossWeights(), None)
+    args = (base, space, current_values(base, space, base), scenarios, LossWeights(), None)
     plain = _objective(args)
     weighted = _objective((*args[:4], LossWeights(first_weight=2.0), None))
     results, finals = calibration.run_scenarios(base, scenarios)
