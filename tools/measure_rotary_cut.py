@@ -3,16 +3,16 @@
 
 Grows held-out gardens of the paper's protocol in the twin (`GardenWorld`, protocol
 watering), and on each prune day (30, 35, ..., 55) cuts every plant the analytic policy
-chooses (over-representation judged on the day's overhead label map, as the service
-judges it) with the rotary pruner. The product's prune points lie on leaves, so the tip goes
-to the centre of the chosen plant's leaf nearest the planner's geometric prune point, 5 cm
-under the canopy there (the paper's d + 5 cm). Prints, for the chosen plant and for the
-other plants the simulator's rule counts as hit (disk within the reach of the point, taller
-than the tip): how often the blades took leaves of them, the fraction of the radius they
-lost when they did, its mean over all cuts (the simulator's `target_rate` and
-`neighbour_rate` in `edge.garden.cuts`), and the mean healing days that gives with the
-twin's leaf regrowth time. Last, the twin's own rotary protocol at day 60 as its overhead
-label map reads it (mean and worst garden), beside Table II's 1R.
+chooses (over-representation judged on the day's overhead label map, as the service judges
+it) with the rotary pruner. The product's prune points lie on leaves the camera sees, so
+the tip goes to the centre of the chosen plant's visible leaf nearest the planner's
+geometric prune point, 5 cm under the canopy there (the paper's d + 5 cm). Prints, for the
+chosen plant and for the other plants the simulator's rule counts as hit (disk within the
+reach of the point, taller than the tip): how often the blades took leaves of them, the
+fraction of the radius they lost when they did, its mean over all cuts (the simulator's
+`target_rate` and `neighbour_rate` in `edge.garden.cuts`), and the mean healing days that
+gives with the twin's leaf regrowth time. Last, the twin's own rotary protocol at day 60
+as its overhead label map reads it (mean and worst garden), beside Table II's 1R.
 
     python tools/measure_rotary_cut.py --gardens 24
 """
@@ -20,18 +20,19 @@ label map reads it (mean and worst garden), beside Table II's 1R.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from drivers.sim.measure import CALIBRATION_PX_PER_CM
+from drivers.sim.render import OverheadFrame
 from drivers.sim.world import DEFAULT_CUT_MODELS, GardenWorld
 from edge.garden.calibration import TABLE_II_1R_TOTALS, protocol_scenarios
 from edge.garden.cuts import LEAF_REGROW_DAYS, CutEffect, neighbours_hit, prune_point
 from edge.garden.metrics import GardenMetrics, metrics_from_labels
 from edge.garden.policy import AnalyticPolicy, PruningSchedule, canopy_shares
-from edge.garden.state import GardenState
 from edge.garden.types import load_parameter_set
 
 
@@ -52,15 +53,15 @@ class Losses:
                 f" mean healing {took.mean() * LEAF_REGROW_DAYS:.1f} days")
 
 
-def leaf_point(world: GardenWorld, state: GardenState, plant_id: str,
+def leaf_point(frame: OverheadFrame, plant_id: str,
                point: tuple[float, float]) -> tuple[float, float]:
-    """The centre of `plant_id`'s drawn leaf nearest `point` (the point itself if none)."""
-    leaves = world.appearance.drawn_leaves(state, plant_id)
-    if not leaves:
+    """The centre of `plant_id`'s leaf nearest `point` among those the overhead image shows
+    (the only ones a prune point can land on); the point itself if it shows none."""
+    shown = [leaf.center_cm for leaf in frame.leaves.get(plant_id, ()) if leaf.visible]
+    if not shown:
         return point
-    best = min(leaves, key=lambda lf: (lf.center_cm[0] - point[0]) ** 2
-               + (lf.center_cm[1] - point[1]) ** 2)
-    return float(best.center_cm[0]), float(best.center_cm[1])
+    x, y = min(shown, key=lambda c: math.dist(c, point))
+    return float(x), float(y)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,14 +85,16 @@ def main(argv: list[str] | None = None) -> int:
             world.advance_to(day)
             if day == 60 or not schedule.is_prune_day(day):
                 continue
-            # judged on the day's overhead label map, as the service judges it
-            shares = canopy_shares(world.frame().labels, placement.type_names) or None
+            # the day's overhead image, as the service plans a whole session from one: the
+            # policy judges over-representation on its label map, the points on its leaves
+            frame = world.frame()
+            shares = canopy_shares(frame.labels, placement.type_names) or None
             for decision in policy.decide(world.truth(), None, rng, shares=shares):
                 now = world.truth()
                 point = prune_point(now, decision.plant_id, decision.rate)
                 if point is None:
                     continue
-                point = leaf_point(world, now, decision.plant_id, point)
+                point = leaf_point(frame, decision.plant_id, point)
                 hit = neighbours_hit(now, decision.plant_id, point, rule)
                 tip_cm = max(0.0, world.canopy_height_cm(point) - 5.0)
                 record = world.cut("rotary", point, tip_cm)

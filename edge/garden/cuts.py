@@ -15,12 +15,12 @@ cycle 1R neared wilting by day 60), where the shears cut cleanly and no plant of
 The cut point is the planner's geometric one (`prune_point`). The simulator is a mean-field
 model of the twin: the rotary's numbers are what the twin's rotary cut (`CutModel`, the
 twin's leaf-taking model, defined here so that the configuration needs no import of the
-twin) does on average when it cuts the leaf of the chosen plant nearest that point, as the
-product's prune points lie on leaves (`tools/measure_rotary_cut.py`, 24 held-out gardens of
-the calibrated set, 508 cuts): the blades take leaves of the chosen plant in 76 % of the
-cuts and of a neighbour in the simulator's reach in 68 %; the radius lost, averaged over
-all cuts, is 0.069 and 0.075; and a plant that lost a leaf heals for the twin's leaf
-regrowth time (`LEAF_REGROW_DAYS`), so 8 and 7 days on average.
+twin) does on average when it cuts the visible leaf of the chosen plant nearest that point,
+as the product's prune points lie on leaves the camera sees (`tools/measure_rotary_cut.py`,
+24 held-out gardens of the calibrated set, 501 cuts): the blades take leaves of the chosen
+plant in 79 % of the cuts and of a neighbour in the simulator's reach in 62 %; the radius
+lost, averaged over all cuts, is 0.072 and 0.065; and a plant that lost a leaf heals for
+the twin's leaf regrowth time (`LEAF_REGROW_DAYS`), so 8 and 6 days on average.
 """
 
 from __future__ import annotations
@@ -68,10 +68,10 @@ class CutEffect:
 
 ROTARY_REACH_CM = 4.0
 # the twin's rotary cut on average (module docstring; tools/measure_rotary_cut.py)
-ROTARY_TARGET_TAKE = 0.76
-ROTARY_TARGET_RATE = 0.069
-ROTARY_NEIGHBOUR_TAKE = 0.68
-ROTARY_NEIGHBOUR_RATE = 0.075
+ROTARY_TARGET_TAKE = 0.79
+ROTARY_TARGET_RATE = 0.072
+ROTARY_NEIGHBOUR_TAKE = 0.62
+ROTARY_NEIGHBOUR_RATE = 0.065
 
 
 

@@ -79,10 +79,10 @@ def test_cut_plant_prunes_the_plant_and_its_neighbours_and_they_heal():
     assert sims["ideal"].radius_cm("b") > ideal.radius_after_cm
     rotary_effect = cut_effect("rotary")
     assert rotary_effect == rotary_cut_effect()
-    assert rotary_effect.recovery_days == 8 and rotary_effect.neighbour_recovery_days == 7
+    assert rotary_effect.recovery_days == 8 and rotary_effect.neighbour_recovery_days == 6
     # the healing scales with the twin's leaf regrowth time; the rates do not
     slow = rotary_cut_effect(regrow_days=20)
-    assert (slow.recovery_days, slow.neighbour_recovery_days) == (15, 14)
+    assert (slow.recovery_days, slow.neighbour_recovery_days) == (16, 12)
     assert slow.target_rate == rotary_effect.target_rate
     sims["rotary"].run(6)  # the chosen plant grows again after its 8 days
     assert sims["rotary"].radius_cm("b") > rotary.radius_after_cm
@@ -124,3 +124,18 @@ def test_the_canopy_height_is_the_tallest_disk_over_the_point():
     # reach counts from the disk's edge; the tip rules out lower plants
     assert sorted(plants_in_reach(state, (47.0, 30.0), 4.0, 0.0)) == ["big", "near"]
     assert plants_in_reach(state, (47.0, 30.0), 4.0, 19.0) == ["big"]
+
+
+def test_the_measurement_aims_at_the_nearest_leaf_the_camera_sees():
+    from types import SimpleNamespace
+
+    from drivers.sim.render import LeafTruth
+    from tools.measure_rotary_cut import leaf_point
+
+    frame = SimpleNamespace(leaves={"k": (LeafTruth(1, (10.0, 10.0), True),
+                                          LeafTruth(2, (20.0, 11.0), False),
+                                          LeafTruth(3, (30.0, 10.0), True))})
+    # leaf 2 is nearest but covered by a taller plant: the camera shows leaf 3 instead
+    assert leaf_point(frame, "k", (21.0, 10.0)) == (30.0, 10.0)
+    assert leaf_point(frame, "k", (12.0, 10.0)) == (10.0, 10.0)
+    assert leaf_point(frame, "other", (5.0, 5.0)) == (5.0, 5.0)  # nothing shown: the point
