@@ -48,6 +48,7 @@ from tools.seg.export import (
     quantize_int8,
     write_card,
 )
+from tools.seg.from_onnx import freeze_batchnorm, load_card_json, load_fused_onnx
 from tools.seg.unet import ENCODERS, UNet
 
 
@@ -76,7 +77,9 @@ def main() -> int:
     ap.add_argument("--checkpoint-every", type=int, default=200)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init-from", type=Path,
-                    help="start from this checkpoint's weights with a fresh schedule (fine-tune)")
+                    help="start from this checkpoint's weights with a fresh schedule (fine-tune);"
+                         " an exported .onnx model (its card beside it) also serves, its batch"
+                         " norms then train on their stored statistics")
     ap.add_argument("--export", type=Path, help="ONNX path stem, e.g. models/segmentation")
     ap.add_argument("--int8", action="store_true", help="also write a static int8 model")
     ap.add_argument("--export-only", action="store_true",
@@ -131,12 +134,29 @@ def main() -> int:
     ckpt_path = args.run / "checkpoint.pt"
     rng = np.random.default_rng(args.seed)
     init_note = None
-    if args.init_from:
+    frozen_bn = False
+    if args.init_from and args.init_from.suffix == ".onnx":
+        if args.export_only:
+            ap.error("--export-only needs a torch checkpoint, not an ONNX model")
+        try:
+            card = load_card_json(args.init_from)
+            load_fused_onnx(net, args.init_from, torch.zeros(1, 3, args.patch, args.patch))
+        except (OSError, ValueError, KeyError) as e:
+            ap.error(f"--init-from {args.init_from}: {e}")
+        mean = np.asarray(card["normalisation"]["mean"], np.float32)
+        std = np.asarray(card["normalisation"]["std"], np.float32)
+        frozen_bn = True
+        init_note = (f"fine-tuned from {args.init_from.name}"
+                     f" ({card['training'].get('init') or 'trained by this tool'};"
+                     f" {card['training']['iterations']} iterations at the last stage)")
+        print(f"initialised from {args.init_from}: {init_note}")
+    elif args.init_from:
         init = torch.load(args.init_from, weights_only=False)
         net.load_state_dict(init["model"])
         if "mean" in init and "std" in init:  # keep the normalisation the weights learnt
             mean = np.asarray(init["mean"], np.float32)
             std = np.asarray(init["std"], np.float32)
+        frozen_bn = bool(init.get("frozen_bn", False))
         init_note = (f"fine-tuned from a checkpoint of {init['iteration']} iterations"
                      f" ({init.get('note') or 'this tool, same data'})")
         if args.export_only:
@@ -144,7 +164,8 @@ def main() -> int:
             args.iterations = start_at = int(init["iteration"])
         print(f"initialised from {args.init_from}: {init_note}")
     if args.resume and ckpt_path.exists():
-        start = resume(ckpt_path, net, opt, sched, rng)["iteration"]
+        checkpoint = resume(ckpt_path, net, opt, sched, rng)
+        start, frozen_bn = checkpoint["iteration"], bool(checkpoint.get("frozen_bn", False))
         print(f"resumed {ckpt_path} at iteration {start}")
     sampler = PatchSampler(samples, args.patch, rng)
     w_t = torch.tensor(weights, dtype=torch.float32)
@@ -155,10 +176,13 @@ def main() -> int:
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict(), "iteration": iteration,
                     "rng": rng.bit_generator.state, "encoder": args.encoder, "note": init_note,
+                    "frozen_bn": frozen_bn,
                     "loss": loss_avg,
                     "mean": mean.tolist(), "std": std.tolist()}, ckpt_path)
 
     net.train()
+    if frozen_bn:
+        freeze_batchnorm(net)
     t0, loss_avg = time.perf_counter(), None
     if args.export_only:
         start, loss_avg = start_at, loss_at_init
@@ -220,7 +244,8 @@ def main() -> int:
                 "seed": args.seed, "garden_seeds": training_seeds,
                 "iterations": args.iterations, "batch": args.batch,
                 "patch_px": args.patch, "lr": args.lr,
-                "augmentation": "shift, rotation, flip, colour jitter, noise, leaf overlays",
+                "augmentation": "shift, rotation, scale 0.8-1.25, flip, colour jitter, noise,"
+                                " leaf overlays",
                 "loss": "class-weighted cross-entropy (frequency ** -"
                         f"{args.class_weight_power:g})",
                 "final_loss": None if loss_avg is None else round(float(loss_avg), 5),
