@@ -130,14 +130,17 @@ def load_samples(path: Path) -> list[Sample]:
 
 
 class PatchSampler:
-    """Random training patches with shift, rotation, colour jitter and leaf overlays."""
+    """Random training patches with shift, rotation, scale (a camera higher or lower by up
+    to `scale_range`), colour jitter and leaf overlays."""
 
     def __init__(self, samples: Sequence[Sample], patch_px: int, rng: np.random.Generator,
-                 overlay_prob: float = 0.5) -> None:
+                 overlay_prob: float = 0.5, scale_range: tuple[float, float] = (0.8, 1.25)
+                 ) -> None:
         self.samples = list(samples)
         self.patch = patch_px
         self.rng = rng
         self.overlay_prob = overlay_prob
+        self.scale_range = scale_range
         # prefer patches with plants: sample positions weighted towards labelled pixels
         self.plant_pixels = [np.argwhere(s.labels > 0) for s in self.samples]
 
@@ -150,7 +153,8 @@ class PatchSampler:
             cy, cx = pts[self.rng.integers(len(pts))]
         else:
             cy, cx = self.rng.integers(h), self.rng.integers(w)
-        m = cv2.getRotationMatrix2D((float(cx), float(cy)), angle_deg, 1.0)
+        scale = float(np.exp(self.rng.uniform(*np.log(self.scale_range))))
+        m = cv2.getRotationMatrix2D((float(cx), float(cy)), angle_deg, scale)
         m[0, 2] += p / 2 - cx
         m[1, 2] += p / 2 - cy
         img = cv2.warpAffine(s.image_rgb, m, (p, p), flags=cv2.INTER_LINEAR,
