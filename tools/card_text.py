@@ -34,9 +34,12 @@ PRUNEPOINTS = {
                     " mask and away from the disk's edge)",
     "limitations": [
         TWIN_ONLY + ": how it does on real photos is unmeasured",
-        "trained on lone plants of six types with known leaf centres and adapted to"
-        " rendered gardens without their labels; its points lie farther from the plant"
-        " centre than the baseline's on the held-out gardens (see metrics)",
+        "trained on lone plants of six types and on plants in rendered gardens, both with"
+        " the twin's leaf centres (labels a real garden's photos lack: see real_photos), the"
+        " gardens aligned with the lone plants by the domain classifier",
+        "its points lie farther from the plant centre than the baseline's, as the true leaf"
+        " centres do (see metrics: the baseline's points are halfway to the mask's edge in"
+        " eight sectors, so their centroid sits near the centre whatever the leaves)",
     ],
     "real_photos": "label leaf centres on crops of real overhead photos (one point per leaf"
                    " blade, as drivers/sim's leaf truth) and add them to the source set of"

@@ -9,7 +9,9 @@ centres found (a true centre with a candidate within `--tolerance-cm`), candidat
 plant (on soil) or on a neighbour (by the renderer's instance map), and the distance of the
 candidates' centroid to the plant centre, as in the paper (32 % more leaf centres and a
 centroid 38 % closer to the centre than the baseline). Plant masks come from the true
-label map, so the figures measure the prune-point methods alone.
+label map, so the figures measure the prune-point methods alone. A third column scores the
+true leaf centres themselves (on the mask) as the reference: where they lie is what a
+perfect detector would report.
 
     python tools/eval_prunepoints.py [--gardens 10] [--update-card]
 """
@@ -37,7 +39,7 @@ from tools.pp.data import samples_of_gardens
 def score(samples, points, tol_cm: float) -> dict[str, float]:
     """The figures of one method, whose candidates (bed cm) for `samples[i]` are
     `points[i]`."""
-    found = total_true = n_points = off = neighbour = 0
+    found = total_true = n_points = off = neighbour = at_leaf = 0
     centroid_d, point_d = [], []
     for s, pts in zip(samples, points, strict=True):
         truth_cm = [s.crop.px_to_cm(c, r) for c, r in s.leaf_px]
@@ -45,6 +47,7 @@ def score(samples, points, tol_cm: float) -> dict[str, float]:
         found += sum(any(math.dist(t, p) <= tol_cm for p in pts) for t in truth_cm)
         for p in pts:
             n_points += 1
+            at_leaf += any(math.dist(t, p) <= tol_cm for t in truth_cm)
             col, row = (round(v) for v in s.crop.cm_to_px(*p))
             inside = 0 <= row < s.instance_ok.shape[0] and 0 <= col < s.instance_ok.shape[1]
             own = inside and s.instance_ok[row, col]
@@ -57,6 +60,7 @@ def score(samples, points, tol_cm: float) -> dict[str, float]:
             centroid_d.append(math.dist(tuple(c), s.center_cm) / s.radius_cm)
     return {"leaf_centres_found": found, "true_leaf_centres": total_true,
             "recall": found / max(total_true, 1), "points": n_points,
+            "at_leaf_centre_fraction": at_leaf / max(n_points, 1),
             "off_plant_fraction": off / max(n_points, 1),
             "on_neighbour_fraction": neighbour / max(n_points, 1),
             "mean_point_distance_r": float(np.mean(point_d)) if point_d else float("nan"),
@@ -89,13 +93,15 @@ def main() -> int:
     # each method's candidates once per crop, kept on the plant's mask alike
     found = {"baseline": {id(s): on_mask(s.crop, baseline_candidates(s.crop, s.center_cm))
                           for s in samples},
-             "learned": {id(s): on_mask(s.crop, model.candidates(s.crop)) for s in samples}}
+             "learned": {id(s): on_mask(s.crop, model.candidates(s.crop)) for s in samples},
+             "truth": {id(s): on_mask(s.crop, [s.crop.px_to_cm(c, r) for c, r in s.leaf_px])
+                       for s in samples}}
 
-    def scored(crops):
+    def scored(crops, methods=("baseline", "learned")):
         return tuple(score(crops, [found[m][id(s)] for s in crops], args.tolerance_cm)
-                     for m in ("baseline", "learned"))
+                     for m in methods)
 
-    base, learned = scored(samples)
+    base, learned, truth = scored(samples, ("baseline", "learned", "truth"))
     per_garden = {}
     for name, crops in by_garden.items():
         more_g, closer_g = gain(*scored(crops))
@@ -103,14 +109,25 @@ def main() -> int:
                             "centroid_closer": round(closer_g, 4)}
     print(f"{len(samples)} plant crops of {len(gardens)} held-out gardens (days {args.days}),"
           f" tolerance {args.tolerance_cm} cm, both methods' points on the plant's mask only")
-    print(f"{'':28}{'baseline':>10}{'learned':>10}")
+    print(f"{'':28}{'baseline':>10}{'learned':>10}{'truth':>10}")
     for key in base:
-        b, l_ = base[key], learned[key]
-        fmt = "{:>10d}" if isinstance(b, int) else "{:>10.3f}"
-        print(f"{key:28}" + fmt.format(b) + fmt.format(l_))
+        fmt = "{:>10d}" if isinstance(base[key], int) else "{:>10.3f}"
+        print(f"{key:28}" + "".join(fmt.format(m[key]) for m in (base, learned, truth)))
     more, closer = gain(base, learned)
     print(f"learned finds {more:+.0%} leaf centres and its centroid is {closer:.0%} closer to"
           " the centre than the baseline's (paper: +32 %, 38 % closer)")
+    for label, key in (("day", lambda s: s.day), ("type", lambda s: s.plant_type)):
+        groups: dict[object, list] = {}
+        for s in samples:
+            groups.setdefault(key(s), []).append(s)
+        print(f"per {label}, leaf centres found baseline / learned (gain; worst garden):")
+        for value, crops in sorted(groups.items()):
+            b, l_ = scored(crops)
+            ids = {id(s) for s in crops}
+            worst = min(gain(*scored(sub))[0] for sub in (
+                [s for s in garden if id(s) in ids] for garden in by_garden.values()) if sub)
+            print(f"  {value!s:14} {b['leaf_centres_found']:5d} / {l_['leaf_centres_found']:5d}"
+                  f" of {b['true_leaf_centres']:5d} ({gain(b, l_)[0]:+.0%}; {worst:+.0%})")
     worst_more = min(per_garden.items(), key=lambda kv: kv[1]["more_leaf_centres"])
     worst_closer = min(per_garden.items(), key=lambda kv: kv[1]["centroid_closer"])
     print(f"worst garden: {worst_more[1]['more_leaf_centres']:+.0%} leaf centres"
@@ -124,7 +141,7 @@ def main() -> int:
                                        f" {args.days}, {len(samples)} crops, tolerance"
                                        f" {args.tolerance_cm} cm, both methods' points"
                                        " kept on the plant's mask only",
-                           "baseline": base, "learned": learned,
+                           "baseline": base, "learned": learned, "true_leaf_centres": truth,
                            "more_leaf_centres": round(more, 4), "centroid_closer": round(closer, 4),
                            "per_garden": per_garden}
         card_path.write_text(json.dumps(card, indent=2) + "\n")

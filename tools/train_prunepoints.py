@@ -8,6 +8,10 @@ ResNet encoder) predicts the heatmap; a domain classifier on the encoder's deepe
 is trained through a gradient-reversal layer so the features cannot tell the domains apart
 (DANN, as the paper does from CVPPP to the garden).
 
+With `--target-labels` the garden crops are trained on their leaf centres too: the twin
+knows every visible leaf, which a real garden's photos would not (see the model card's
+real-photo path); the domain classifier then still aligns lone plants with gardens.
+
     python tools/train_prunepoints.py --iterations 1500 --export models/prunepoints
 """
 
@@ -56,6 +60,13 @@ def augment(img: np.ndarray, heat: np.ndarray | None, rng: np.random.Generator):
     return img, heat
 
 
+def heatmap_loss(logits: torch.Tensor, pairs: list[tuple[np.ndarray, np.ndarray]]
+                 ) -> torch.Tensor:
+    """Squared error of the predicted heatmap, weighted 21x on the leaf-centre peaks."""
+    truth = torch.from_numpy(np.stack([np.ascontiguousarray(h) for _, h in pairs]))[:, None]
+    return ((torch.sigmoid(logits) - truth) ** 2 * (1 + 20 * truth)).mean()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--crop-px", type=int, default=96)
@@ -67,6 +78,8 @@ def main() -> int:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--domain-weight", type=float, default=0.3)
+    ap.add_argument("--target-labels", action="store_true",
+                    help="train on the garden crops' visible leaf centres as well")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--run", type=Path, default=Path("runs/prunepoints"))
@@ -93,10 +106,12 @@ def main() -> int:
         target = garden_samples(args.cycles, [int(d) for d in args.days.split(",")],
                                 args.crop_px, args.seed + 1)
         data_path.write_bytes(pickle.dumps((source, target)))
-    print(f"{len(source)} source crops, {len(target)} target crops (labels unused)")
+    print(f"{len(source)} source crops, {len(target)} target crops"
+          f" ({'labels used' if args.target_labels else 'labels unused'})")
     src_x = np.stack([s.crop.image_bgr[..., ::-1] for s in source])
     src_y = np.stack([gaussian_heatmap(s.leaf_px, args.crop_px, args.sigma_px) for s in source])
     tgt_x = np.stack([s.crop.image_bgr[..., ::-1] for s in target])
+    tgt_y = np.stack([gaussian_heatmap(s.leaf_px, args.crop_px, args.sigma_px) for s in target])
     allx = np.concatenate([src_x, tgt_x]).astype(np.float32) / 255
     mean, std = allx.reshape(-1, 3).mean(0), allx.reshape(-1, 3).std(0) + 1e-6
     del allx
@@ -125,13 +140,12 @@ def main() -> int:
         si = rng.integers(len(source), size=args.batch)
         ti = rng.integers(len(target), size=args.batch)
         s_pairs = [augment(src_x[i], src_y[i], rng) for i in si]
-        t_imgs = [augment(tgt_x[i], None, rng)[0] for i in ti]
-        xs = tensor([a for a, _ in s_pairs])
-        ys = torch.from_numpy(np.stack([np.ascontiguousarray(h) for _, h in s_pairs]))[:, None]
-        heat_s, dom_s = net(xs, lam)
-        _, dom_t = net(tensor(t_imgs), lam)
-        pred = torch.sigmoid(heat_s)
-        heat_loss = ((pred - ys) ** 2 * (1 + 20 * ys)).mean()
+        t_pairs = [augment(tgt_x[i], tgt_y[i], rng) for i in ti]
+        heat_s, dom_s = net(tensor([a for a, _ in s_pairs]), lam)
+        heat_t, dom_t = net(tensor([a for a, _ in t_pairs]), lam)
+        heat_loss = heatmap_loss(heat_s, s_pairs)
+        if args.target_labels:
+            heat_loss = 0.5 * (heat_loss + heatmap_loss(heat_t, t_pairs))
         dom_logits = torch.cat([dom_s, dom_t])[:, 0]
         dom_truth = torch.cat([torch.zeros(args.batch), torch.ones(args.batch)])
         dom_loss = F.binary_cross_entropy_with_logits(dom_logits, dom_truth)
@@ -176,16 +190,17 @@ def main() -> int:
             "normalisation": {"mean": [round(float(v), 6) for v in mean],
                               "std": [round(float(v), 6) for v in std]},
             "heatmap_sigma_px": args.sigma_px, "threshold": 0.3,
-            "suppress_px": math.ceil(3 * args.sigma_px),
+            "suppress_px": math.ceil(1.5 * args.sigma_px),
             "training": {
                 "tool": "tools/train_prunepoints.py", "seed": args.seed,
                 "garden_seeds": training_seeds,
                 "iterations": args.iterations, "batch": args.batch, "lr": args.lr,
-                "domain_weight": args.domain_weight,
+                "domain_weight": args.domain_weight, "target_labels": args.target_labels,
                 "source": f"{len(source)} crops of lone rendered plants of"
                           f" {', '.join(SOURCE_TYPES)} with their leaf centres",
                 "target": f"{len(target)} crops of plants in {args.cycles} rendered gardens"
-                          f" (days {args.days}); their leaf labels are not used",
+                          f" (days {args.days}); their leaf labels are"
+                          f" {'used' if args.target_labels else 'not used'}",
                 "final_heatmap_loss": round(avg[0], 5) if avg else None,
             },
             "metrics": {},

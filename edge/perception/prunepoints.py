@@ -3,7 +3,8 @@
 Candidates come from the baseline (halfway between the plant centre and extreme points of
 its mask) or from the learned leaf-centre heatmap (an ONNX model run on a crop of the plant
 out to 1.5 radii, masked by its disk), extracted by the paper's recursive procedure.
-Selection drops points within 3 cm of the disk's edge and picks the point closest to the
+Selection drops points within 3 cm of the disk's edge, prefers points 10 cm or more inside
+the bed (where the on-board camera can be localised), and picks the point closest to the
 neighbour whose radius shrinks fastest over the last days, or, with no shrinking neighbour,
 the point nearest the centre that is still on a leaf.
 """
@@ -117,15 +118,17 @@ def on_mask(crop: PlantCrop, points_cm: Sequence[tuple[float, float]]
 
 def extract_points(heatmap: np.ndarray, mask: np.ndarray, *, threshold: float = 0.3,
                    suppress_px: int = 4, peak_mass: float | None = None,
-                   min_peak: float = 0.1, max_rounds: int = 6) -> list[tuple[float, float]]:
+                   min_peak: float = 0.3, max_rounds: int = 6, peak_window_px: int = 5,
+                   ) -> list[tuple[float, float]]:
     """The paper's recursive extraction: (col, row) points in heatmap pixels.
 
-    Normalise to 0..1, keep pixels above the threshold, cluster them (connected components),
-    take their centroids, suppress a disk around each, drop points off the mask, then
-    re-normalise what is left and repeat for less certain points until the expected number
-    of leaves (the heatmap's mass over one peak's mass) is reached. Rounds stop when what is
-    left peaks below `min_peak` of the first maximum; a point within `suppress_px` of one
-    already found is the same leaf.
+    Normalise to 0..1 and keep what lies above the threshold; every peak there (a local
+    maximum over `peak_window_px`, refined to the centroid of its 3 x 3 neighbourhood) is a
+    leaf centre, unless it lies within `suppress_px` of one already found (the same leaf);
+    points off the mask are dropped. The round's clusters above the threshold are then
+    spent, what is left is re-normalised and the next round finds less certain leaves,
+    until the expected number of leaves (the heatmap's mass over one peak's mass) is reached
+    or what is left peaks below `min_peak` of the first maximum.
     """
     h = np.clip(heatmap.astype(np.float32), 0, None)
     if peak_mass is None:
@@ -135,27 +138,30 @@ def extract_points(heatmap: np.ndarray, mask: np.ndarray, *, threshold: float = 
     points: list[tuple[float, float]] = []
     found: list[tuple[float, float]] = []  # every peak, on the mask or not
     work = h.copy()
-    yy, xx = np.mgrid[0:h.shape[0], 0:h.shape[1]]
+    window = np.ones((peak_window_px, peak_window_px), np.uint8)
     for _ in range(max_rounds):
         top = float(work.max())
         if top <= min_peak * first_max or top <= 1e-6 or len(points) >= expected:
             break
         norm = work / top
-        count, comp, _, _ = cv2.connectedComponentsWithStats((norm > threshold).astype(np.uint8))
-        for c in range(1, count):
-            weights = norm * (comp == c)
-            total = float(weights.sum())
-            cx, cy = float((weights * xx).sum() / total), float((weights * yy).sum() / total)
-            work[np.hypot(xx - cx, yy - cy) <= suppress_px] = 0.0
+        above = norm > threshold
+        rows, cols = np.nonzero(above & (norm >= cv2.dilate(norm, window)))
+        pad = np.pad(norm, 1)
+        for i in np.argsort(-norm[rows, cols], kind="stable"):
+            r, c = int(rows[i]), int(cols[i])
+            w = pad[r:r + 3, c:c + 3]  # the 3 x 3 neighbourhood, centred on (r, c)
+            total = float(w.sum())
+            cx = c + float((w.sum(axis=0) * (np.arange(3) - 1)).sum()) / total
+            cy = r + float((w.sum(axis=1) * (np.arange(3) - 1)).sum()) / total
             if any(math.dist((cx, cy), q) <= suppress_px for q in found):
                 continue
             found.append((cx, cy))
-            r, col = round(cy), round(cx)
-            if 0 <= r < mask.shape[0] and 0 <= col < mask.shape[1] and mask[r, col]:
+            rr, cc = round(cy), round(cx)
+            if 0 <= rr < mask.shape[0] and 0 <= cc < mask.shape[1] and mask[rr, cc]:
                 points.append((cx, cy))
             if len(points) >= expected:
                 break
-        work[comp > 0] = 0.0  # clusters found this round are spent
+        work[above] = 0.0  # clusters found this round are spent
     return points
 
 
@@ -183,16 +189,27 @@ def radius_trend_cm_per_day(history: Sequence[GardenState], plant_id: str,
 
 def select_prune_point(plant_id: str, candidates: Sequence[tuple[float, float]],
                        history: Sequence[GardenState], on_leaf: Sequence[bool] | None = None,
-                       *, edge_margin_cm: float = 3.0, neighbour_radius_cm: float = 40.0,
-                       trend_days: int = 5, min_shrink_cm_per_day: float = 0.05,
-                       ) -> PrunePoint | None:
-    """Choose one candidate for `plant_id` from its disk in the latest state of `history`."""
+                       *, edge_margin_cm: float = 3.0, bed_margin_cm: float = 10.0,
+                       neighbour_radius_cm: float = 40.0, trend_days: int = 5,
+                       min_shrink_cm_per_day: float = 0.05) -> PrunePoint | None:
+    """Choose one candidate for `plant_id` from its disk in the latest state of `history`.
+
+    Points within `edge_margin_cm` of the disk's edge are dropped. Points within
+    `bed_margin_cm` of the bed's edge are kept only when no other is left: there the
+    on-board camera sees mostly what lies beyond the bed, which the overhead image it is
+    localised in does not show.
+    """
     state = history[-1]
     disk = state.disks[plant_id]
+    bed = state.placement.bed
     pts = list(candidates)
     leaf = list(on_leaf) if on_leaf is not None else [True] * len(pts)
     kept = [(p, ok) for p, ok in zip(pts, leaf, strict=True)
             if math.dist(p, disk.center_cm) <= disk.radius_cm - edge_margin_cm]
+    inside = [(p, ok) for p, ok in kept
+              if bed_margin_cm <= p[0] <= bed.width_cm - bed_margin_cm
+              and bed_margin_cm <= p[1] <= bed.height_cm - bed_margin_cm]
+    kept = inside or kept
     if not kept:
         return None
     shrinking = []

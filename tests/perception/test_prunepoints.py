@@ -2,6 +2,7 @@
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -33,10 +34,28 @@ def test_extraction_recovers_strong_and_weak_peaks():
     once = extract_points(h, np.ones((64, 64), bool), peak_mass=2 * math.pi * 4, max_rounds=1,
                           suppress_px=6)
     assert len(once) == 3
-    found = extract_points(h, np.ones((64, 64), bool), peak_mass=2 * math.pi * 4, suppress_px=6)
+    assert len(extract_points(h, np.ones((64, 64), bool), peak_mass=2 * math.pi * 4,
+                              suppress_px=6)) == 3  # the weak ones peak under 0.3 of the first
+    found = extract_points(h, np.ones((64, 64), bool), peak_mass=2 * math.pi * 4, suppress_px=6,
+                           min_peak=0.1)
     assert len(found) == 4  # the mass says 3.56 leaves: four
     for f in found:
         assert min(math.dist(p, f) for p in pts) < 1.0
+
+
+def test_extraction_separates_touching_leaves_of_one_cluster():
+    # three leaves 7 px apart, drawn as the training heatmaps are (the maximum of their
+    # Gaussians): one connected region above the threshold, three peaks
+    pts = [(20, 30), (27, 30), (23.5, 36.1)]
+    h = np.maximum.reduce([_blob_heatmap([p], sigma=2.5) for p in pts])
+    norm = h / h.max()
+    count, _ = cv2.connectedComponents((norm > 0.3).astype(np.uint8))
+    assert count == 2  # the background and one cluster
+    found = extract_points(h, np.ones((64, 64), bool), peak_mass=2 * math.pi * 2.5**2,
+                           suppress_px=4)
+    assert len(found) == 3
+    for p in pts:
+        assert min(math.dist(p, f) for f in found) < 0.6
 
 
 def test_extraction_drops_points_off_the_mask():
@@ -90,6 +109,20 @@ def test_selection_prefers_the_fastest_shrinking_neighbour():
                                 on_leaf=[True, True])
     assert choice.point_cm == (44.0, 50.0) and "nearest the centre" in choice.reason
     assert select_prune_point("a", [(50.0, 69.5)], _history(None)) is None
+
+
+def test_selection_keeps_away_from_the_bed_edge_while_it_can():
+    # a plant at the bed's edge: the point nearest its centre lies 4 cm from the edge
+    plants = (Plant("t", "turnip", (76.0, 20.0)),)
+    state = GardenState(40, Placement(Bed(), plants), {"t": Disk((76.0, 20.0), 40.0)},
+                        {"t": Stage.GROWTH})
+    near_edge, inside = (76.0, 4.0), (90.0, 35.0)
+    choice = select_prune_point("t", [near_edge, inside], [state])
+    assert choice.point_cm == inside  # farther from the centre, but the camera can see it
+    only = select_prune_point("t", [near_edge], [state])
+    assert only.point_cm == near_edge  # no other: the edge point rather than no cut
+    assert select_prune_point("t", [near_edge, inside], [state],
+                              bed_margin_cm=0.0).point_cm == near_edge
 
 
 def test_learned_model_loads_and_finds_points():

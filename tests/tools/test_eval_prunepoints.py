@@ -35,5 +35,7 @@ def test_both_methods_are_filtered_the_same_way_on_a_held_out_garden():
         assert figures["true_leaf_centres"] == base["true_leaf_centres"] > 0
         assert 0 < figures["leaf_centres_found"] <= figures["true_leaf_centres"]
     more, closer = gain(base, ours)
+    assert more >= 0.5  # issue 19: at least 50 % more leaf centres than the baseline
+    assert ours["on_neighbour_fraction"] < base["on_neighbour_fraction"]
     assert more == ours["leaf_centres_found"] / base["leaf_centres_found"] - 1
     assert closer == 1 - ours["centroid_distance_r"] / base["centroid_distance_r"]

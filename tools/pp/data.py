@@ -31,6 +31,11 @@ class CropSample:
     plant_id: str
     instance_ok: np.ndarray  # bool crop mask: this plant's own pixels (instance truth)
     any_plant: np.ndarray  # bool crop mask: any plant's pixels (instance truth)
+    day: int = 0  # the garden day rendered
+
+    @property
+    def plant_type(self) -> str:
+        return self.plant_id.rsplit("_", 1)[0]
 
 
 def gaussian_heatmap(points_px: Sequence[tuple[float, float]], size: int,
@@ -59,7 +64,8 @@ def _crop_samples(frame, state: GardenState, crop_px: int, min_radius_cm: float,
                           crop_px).mask
         leaves = [crop.cm_to_px(*leaf.center_cm) for leaf in frame.leaves[p.id] if leaf.visible
                   and math.dist(leaf.center_cm, d.center_cm) <= d.radius_cm]
-        out.append(CropSample(crop, leaves, d.center_cm, d.radius_cm, p.id, inst, anyp))
+        out.append(CropSample(crop, leaves, d.center_cm, d.radius_cm, p.id, inst, anyp,
+                              state.day))
     return out
 
 
