@@ -18,7 +18,12 @@ inside these bounds; the commit then
     a plant's stem stays at its seed; the default 0 keeps the centre there);
   - for a plant hidden under other plants (`hidden_keeps_radius`: its disk shows more of
     other types than of soil), does not let the radius shrink: the leaves over it, not a
-    cut, explain what it does not show; fully hidden, it keeps its radius (HIDDEN);
+    cut, explain what it does not show; fully hidden, it grows by `hidden_growth_share` of
+    the simulator's ample-water growth (the prediction above, which shades it by its
+    neighbours) (HIDDEN);
+  - a plant never seen whose seed lies under other plants' leaves (more of them than soil
+    within `unseen_cover_radius_cm` of the seed) once the prediction has it germinated
+    takes the predicted radius (HIDDEN), and grows on as a hidden plant;
   - for a plant that was visible and now shows fewer than `min_visible_cm2` of its type in its
     search disk without other plants over it, shrinks the disk with the simulator's wilting
     model (the parameter set's wilting days and final radius) from the radius it had when it
@@ -37,8 +42,14 @@ disks, true label maps at 3 px/cm) come from four gardens that are not the held-
     centroid away, and 0.2 r is 5 cm on a 25 cm plant);
   - hidden plants keep their radius: 0.666 -> 0.699 (a third of the plant-days after day 20
     show less than 20 % of their disk; the 0.9x clamp shrank them by a tenth a day, then the
-    wilting model took them); letting them grow by a share of the ample-water prediction
-    (0.15-0.5) gained nothing consistent (0.691-0.702);
+    wilting model took them);
+  - on the four gardens grown with today's image-calibrated set (0.698 with K-Means), fully
+    hidden plants that only kept their radius were 7.6 cm too small on average (IoU 0.235
+    over 666 plant-days), and 164 plant-days of plants germinated under a neighbour and
+    never seen scored 0. Growing hidden plants by a share of the ample-water growth: 0.25
+    0.759, 0.5 0.806, 1.0 0.770; with the unseen seeds grown too: 0.25 0.800, 0.4 0.820,
+    0.5 0.844, 0.6 0.844, 0.75 0.836, 1.0 0.808. The default is 0.5, where the hidden
+    plants' mean radius error is -0.1 cm;
   - the research code's 0.9x shrink clamp is kept, for plants not hidden: what a cut takes
     shows soil, not other plants;
   - its 1.1x growth clamp stays off: the simulator's ample-water prediction already bounds
@@ -86,6 +97,8 @@ class TrackingLimits:
     max_seed_offset_fraction: float | None = 0.0
     min_visible_cm2: float = 0.2
     hidden_keeps_radius: bool = True
+    hidden_growth_share: float = 0.5
+    unseen_cover_radius_cm: float | None = 3.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_shrink_ratio <= 1.0:
@@ -94,6 +107,12 @@ class TrackingLimits:
             raise ValueError(f"max_growth_ratio must be >= 1, got {self.max_growth_ratio}")
         if not 0.0 <= self.center_blend <= 1.0:
             raise ValueError(f"center_blend must lie in 0..1, got {self.center_blend}")
+        if not 0.0 <= self.hidden_growth_share <= 1.0:
+            raise ValueError("hidden_growth_share must lie in 0..1, got"
+                             f" {self.hidden_growth_share}")
+        if self.unseen_cover_radius_cm is not None and self.unseen_cover_radius_cm <= 0:
+            raise ValueError("unseen_cover_radius_cm must be > 0 or None, got"
+                             f" {self.unseen_cover_radius_cm}")
 
 
 @dataclass(frozen=True)
@@ -262,7 +281,9 @@ class DiskTracker(ABC):
                 lo = max(lo, old.radius_cm)
                 up = max(up, lo)
             if hidden and m.visible_px < min_px:
-                disks[pid] = Disk(old.center_cm, lo)
+                grown = old.radius_cm + lim.hidden_growth_share * max(
+                    0.0, bounds.predicted_cm[pid] - old.radius_cm)
+                disks[pid] = Disk(old.center_cm, float(min(max(lo, grown), up)))
                 stages[pid] = prior.stages[pid] if prior.stages[pid].visible else Stage.GROWTH
                 names[pid] = HIDDEN
                 conf[pid] = 0.25
@@ -277,6 +298,14 @@ class DiskTracker(ABC):
                 fill = own_fill(frame, disks[pid], self.label_ids[pid])
                 conf[pid] = fill * (0.5 if at_bound else 1.0) if r > 0 else 0.5
                 self._occluded_days[pid] = 0
+            elif (old.radius_cm <= 0 and lim.unseen_cover_radius_cm is not None
+                  and bounds.predicted_cm[pid] > 0
+                  and self._hidden(frame, Disk(p.seed_cm, lim.unseen_cover_radius_cm), pid)):
+                # never seen, its seed under other plants' leaves: it grows there unseen
+                disks[pid] = Disk(p.seed_cm, float(bounds.predicted_cm[pid]))
+                stages[pid] = Stage.GROWTH
+                names[pid] = HIDDEN
+                conf[pid] = 0.25
             elif old.radius_cm <= 0 and self._occluded_days[pid] == 0:
                 disks[pid] = Disk(p.seed_cm, 0.0)
                 stages[pid] = Stage.GERMINATION

@@ -7,18 +7,19 @@ It was tuned on one rendered garden of an earlier calibrated set with smaller pl
 gardens grown with today's set it loses to K-Means alone, which is the app's default
 tracker now. On four gardens that are not the held-out ones (random protocol placements
 from default_rng(31337), seeds 4242-4245, true labels at 3 px/cm, days 20-60, the limits
-of edge.tracking.base):
+of edge.tracking.base, hidden plants grown by half the ample-water growth):
     tracker    ACU    PPI    circle IoU (worst garden)
-    BFS        0.316  0.857  0.582 (0.527)
-    K-Means    0.372  0.905  0.698 (0.635)
-    mixed      0.319  0.856  0.585 (0.529)
+    BFS        0.303  0.899  0.687 (0.642)
+    K-Means    0.361  0.976  0.844 (0.764)
+    mixed      0.303  0.900  0.692 (0.639)
     true disks 0.363  0.988  1
+(before hidden plants grew: BFS 0.582, K-Means 0.698, mixed 0.585.)
 The paper's figures of merit choose K-Means as well: it has both the highest ACU (the share
 of a disk its plant fills) and the highest PPI (the share of a plant's pixels inside its
 disk). BFS floods from the centre through the plant's own pixels, so a neighbour's leaf
 across the plant cuts off its far side; K-Means takes every pixel of the type nearer to
-its plant than to the type's other plant. On the ten held-out gardens (tools/eval_tracking.py
---held-out 10) K-Means gives 0.748 with true labels and 0.737 with the segmentation model's.
+its plant than to the type's other plant. The held-out gardens' figures are in the README's
+benchmark table (tools/eval_tracking.py --held-out 10).
 """
 
 from __future__ import annotations

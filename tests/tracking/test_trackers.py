@@ -202,3 +202,45 @@ def test_resume_from_a_stored_state_continues_the_track(params):
     one_plant = Placement(placement.bed, placement.plants[:1])
     with pytest.raises(ValueError, match="other plants"):
         BFSTracker(one_plant, params).resume(stored)
+
+
+@pytest.mark.parametrize("cls", [BFSTracker, KMeansTracker])
+def test_a_plant_hidden_under_a_neighbour_grows_by_its_share_of_the_prediction(cls, params):
+    centers = ((20.0, 20.0), (32.0, 20.0))
+    tracker = cls(two_plant_state(0, (0.0, 0.0), centers_cm=centers).placement, params)
+    for day in range(1, 6):  # both in view
+        tracker.update(disk_frame(two_plant_state(day, (1.5 * day, 1.0 * day),
+                                                  centers_cm=centers), 3.0))
+    radii = [tracker.state.garden.disks["b"].radius_cm]
+    for day in range(6, 10):  # the kale's leaves (taller) cover the cilantro entirely
+        prior = tracker.state.garden
+        predicted = tracker.bounds(prior, 1).predicted_cm["b"]
+        out = tracker.update(disk_frame(two_plant_state(day, (22.0, 4.0), centers_cm=centers),
+                                        3.0))
+        assert out.tracker["b"] == HIDDEN and out.garden.stages["b"] == Stage.GROWTH
+        old = prior.disks["b"].radius_cm
+        assert out.garden.disks["b"].radius_cm == pytest.approx(
+            old + 0.5 * max(0.0, predicted - old))
+        radii.append(out.garden.disks["b"].radius_cm)
+    assert radii == sorted(radii) and radii[-1] > radii[0]
+    kept = cls(tracker.placement, params, TrackingLimits(hidden_growth_share=0.0))
+    kept.resume(tracker.state)
+    out = kept.update(disk_frame(two_plant_state(10, (22.0, 4.0), centers_cm=centers), 3.0))
+    assert out.garden.disks["b"].radius_cm == pytest.approx(radii[-1])
+
+
+def test_a_seed_under_a_neighbour_germinates_unseen(params):
+    centers = ((20.0, 20.0), (30.0, 20.0))
+    state = two_plant_state(16, (18.0, 0.0), centers_cm=centers)
+    tracker = KMeansTracker(state.placement, params)
+    predicted = tracker.bounds(tracker.state.garden, 16).predicted_cm["b"]
+    assert predicted > 0  # 16 days on, the simulator has the cilantro up (13 days)
+    out = tracker.update(disk_frame(state, 3.0))
+    assert out.tracker["b"] == HIDDEN and out.garden.stages["b"] == Stage.GROWTH
+    assert out.garden.disks["b"].center_cm == (30.0, 20.0)
+    assert out.garden.disks["b"].radius_cm == pytest.approx(predicted)
+    off = KMeansTracker(state.placement, params, TrackingLimits(unseen_cover_radius_cm=None))
+    out = off.update(disk_frame(state, 3.0))
+    assert out.tracker["b"] == PRIOR and out.garden.disks["b"].radius_cm == 0.0
+    with pytest.raises(ValueError, match="hidden_growth_share"):
+        TrackingLimits(hidden_growth_share=1.5)
