@@ -22,8 +22,9 @@ SEGMENTATION = {
     "real_photos": "photograph the bed with the overhead camera, label the photos with this"
                    " model (polyprune segment), correct the masks with"
                    " tools/aggregate_labels.py, list the pairs in a manifest and make"
-                   " training tiles with tools/photo_dataset.py, then fine-tune with"
-                   " tools/train_segmentation.py --extra-data; keep some gardens' photos out"
+                   " training tiles with tools/photo_dataset.py, then fine-tune this model with"
+                   " tools/train_segmentation.py --init-from models/segmentation.onnx"
+                   " --extra-data; keep some gardens' photos out"
                    " of training to score the model on them",
 }
 
