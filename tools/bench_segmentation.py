@@ -4,8 +4,9 @@
 Speed: one process loads the ONNX variants (fp32, int8, fp32 with flip TTA) and segments
 the image with each in turn, `--repeats` rounds interleaved (so the machine's load falls on
 all alike), and prints the median and the best seconds per image and the int8 speed-up.
-Memory (`--memory`): for each variant (and the same network in PyTorch eager from a
-training checkpoint, `--checkpoint`, which needs the `train` extra) a fresh process loads
+Memory (`--memory`): for each variant (and the same network in PyTorch eager, which needs
+the `train` extra: the shipped ONNX model's weights loaded back into the network, or a
+training checkpoint with `--checkpoint`) a fresh process loads
 the model, segments the image and reports its peak resident memory (whole process, model
 and Python included) and its seconds per image.
 
@@ -103,13 +104,20 @@ def run_variant(variant: str, repeats: int, checkpoint: Path | None) -> dict[str
         from edge.perception.segmentation import LOGITS, SegmentationModel
         from tools.seg.unet import UNet
 
-        card_model = SegmentationModel.load(ROOT / "models" / "segmentation.onnx")
-        if checkpoint is None or not checkpoint.is_file():
-            raise SystemExit(f"no training checkpoint at {checkpoint} (train one with"
-                             " tools/train_segmentation.py; checkpoints are not shipped)")
-        ckpt = torch.load(checkpoint, weights_only=False)
-        net = UNet(card_model.n_classes, ckpt["encoder"])
-        net.load_state_dict(ckpt["model"])
+        onnx_path = ROOT / "models" / "segmentation.onnx"
+        card_model = SegmentationModel.load(onnx_path)
+        if checkpoint is None:
+            from tools.seg.from_onnx import load_fused_onnx
+
+            encoder = card_model.card.architecture.split("'")[1]  # "UNet, ResNet encoder 'lite'"
+            net = UNet(card_model.n_classes, encoder)
+            load_fused_onnx(net, onnx_path, torch.zeros(1, 3, 64, 64))
+        elif not checkpoint.is_file():
+            raise SystemExit(f"no training checkpoint at {checkpoint}")
+        else:
+            ckpt = torch.load(checkpoint, weights_only=False)
+            net = UNet(card_model.n_classes, ckpt["encoder"])
+            net.load_state_dict(ckpt["model"])
         net.eval()
         torch.set_num_threads(2)
 
@@ -139,9 +147,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--memory", action="store_true",
                     help="also each variant in a fresh process: peak RSS and s per image")
-    ap.add_argument("--checkpoint", type=Path,
-                    default=ROOT / "runs" / "segmentation_s6" / "checkpoint.pt",
-                    help="training checkpoint for the PyTorch eager row of --memory")
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="training checkpoint for the PyTorch eager row of --memory (default:"
+                         " the shipped ONNX model's weights)")
     ap.add_argument("--variant", help=argparse.SUPPRESS)
     ap.add_argument("--update-card", action="store_true",
                     help="write the figures into models/segmentation*.json")
@@ -154,8 +162,9 @@ def main() -> int:
     if args.memory:
         print("each variant in a fresh process:")
         for variant in (*ONNX_VARIANTS, "torch-eager"):
+            extra = ["--checkpoint", str(args.checkpoint)] if args.checkpoint else []
             proc = subprocess.run([sys.executable, __file__, "--variant", variant, "--repeats",
-                                   str(args.repeats), "--checkpoint", str(args.checkpoint)],
+                                   str(args.repeats), *extra],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 why = (proc.stderr.strip().splitlines() or ["failed"])[-1]
