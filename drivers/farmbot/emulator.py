@@ -339,6 +339,7 @@ class FirmwareEmulator:
         self._last_action_s = 0.0
         self._last_pin_report_s = 0.0
         self._guard_check_s = 0.0
+        self._line_done_s = 0.0  # when the command being executed completed (firmware s)
         self._guard_counts: dict[int, int] = {}
         self._motion_hooks: list[Callable[[tuple[float, float, float]], None]] = []
         self._handlers: dict[str, Handler] = {
@@ -609,12 +610,14 @@ class FirmwareEmulator:
         self._state = "idle"
         now = self.now_s()
         self._last_action_s = self._last_pin_report_s = self._guard_check_s = now
+        self._line_done_s = now
         assert self._loop is not None
         while True:
             if self._pending is not None:
                 line, self._pending = self._pending, None
                 # the firmware's loop ran its guard ticks up to the moment the line completed
                 self._check_pin_guard()
+                self._line_done_s = self.now_s()
                 await self._execute(line)
                 self._check_emergency_stop()
                 self._periodic_reports()
@@ -1266,7 +1269,11 @@ class FirmwareEmulator:
             self.pins.write(pin, value, ValueMode(mode), "command", when)
 
     async def _f41(self, command: FirmwareCommand) -> int:
-        self._write_pin(int(command.get("P")), int(command.get("V")), int(command.get("M")))
+        # the firmware writes the pin microseconds after the line completed; a loaded host
+        # at a high time scale takes firmware seconds to get here, and a guard tick counted
+        # in between would cut a guarded output short
+        self._write_pin(int(command.get("P")), int(command.get("V")), int(command.get("M")),
+                        self._line_done_s)
         return ERROR_NONE
 
     async def _f42(self, command: FirmwareCommand) -> int:

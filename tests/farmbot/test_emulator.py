@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 
@@ -395,6 +396,28 @@ async def test_pin_guard_turns_a_valve_off(wire: Wire) -> None:
     open_s = writes[1].firmware_time_s - writes[0].firmware_time_s
     # it counts whole seconds: between timeout - 1 and timeout, at the tick it is due
     assert 1.0 <= open_s <= 2.0 + 1e-9
+
+
+async def test_a_slow_host_does_not_cut_a_guarded_pin_short(wire: Wire,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    writes: list[PinWrite] = []
+    wire.emulator.pins.on_write(8, writes.append)
+    await configured(wire, {201: 8, 202: 2, 203: 1})
+    write_pin = wire.emulator._write_pin
+
+    def late(pin: int, value: int, mode: int, at_s: float | None = None) -> None:
+        # the host stalls between the line's completion and the write: at the emulator's
+        # time scale, 1.5 firmware s pass that the firmware itself never spends there
+        time.sleep(1.5 / wire.emulator.time_scale)
+        write_pin(pin, value, mode, at_s)
+
+    monkeypatch.setattr(wire.emulator, "_write_pin", late)
+    mark = wire.mark()
+    await wire.command("F41 P8 V1 M0 Q2")
+    await wire.until(lambda x: "R41 P8 V0 Q0" in x, since=mark)
+    open_s = writes[1].firmware_time_s - writes[0].firmware_time_s
+    assert 1.0 <= open_s <= 2.0 + 1e-9  # as without the stall: the write is due at the line
 
 
 async def test_abort_ends_the_move(wire: Wire) -> None:
