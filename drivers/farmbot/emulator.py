@@ -1263,17 +1263,16 @@ class FirmwareEmulator:
 
     def _write_pin(self, pin: int, value: int, mode: int, at_s: float | None = None) -> None:
         """PinControl::writeValue: pins 1-52, mode 0 or 1; anything else does nothing.
-        `at_s`: the firmware time the write is due at (default now)."""
+        `at_s`: the firmware time the write is due at (default: when the command's line
+        completed, as the firmware writes microseconds later; a loaded host at a high time
+        scale takes firmware seconds to get here, and a guard tick counted in between would
+        cut a guarded output short)."""
         if pin in WRITABLE_PINS and mode in (0, 1):
-            when = self.now_s() if at_s is None else min(at_s, self.now_s())
+            when = min(self._line_done_s if at_s is None else at_s, self.now_s())
             self.pins.write(pin, value, ValueMode(mode), "command", when)
 
     async def _f41(self, command: FirmwareCommand) -> int:
-        # the firmware writes the pin microseconds after the line completed; a loaded host
-        # at a high time scale takes firmware seconds to get here, and a guard tick counted
-        # in between would cut a guarded output short
-        self._write_pin(int(command.get("P")), int(command.get("V")), int(command.get("M")),
-                        self._line_done_s)
+        self._write_pin(int(command.get("P")), int(command.get("V")), int(command.get("M")))
         return ERROR_NONE
 
     async def _f42(self, command: FirmwareCommand) -> int:
@@ -1290,9 +1289,8 @@ class FirmwareEmulator:
 
     async def _f44(self, command: FirmwareCommand) -> int:
         pin, mode = int(command.get("P")), int(command.get("M"))
-        start = self.now_s()
-        self._write_pin(pin, int(command.get("V")), mode, at_s=start)
-        until = start + command.get("T") / 1000.0
+        self._write_pin(pin, int(command.get("V")), mode)
+        until = self._line_done_s + command.get("T") / 1000.0
         await self._sleep(command.get("T") / 1000.0)  # delay(): the input is not read
         # stamped with the firmware time it is due at: the event loop may wake late, which
         # a high time scale would turn into firmware seconds the real board never loses
@@ -1301,7 +1299,7 @@ class FirmwareEmulator:
 
     async def _f61(self, command: FirmwareCommand) -> int:
         pin = int(command.get("P"))
-        self.pins.set_servo(pin, int(command.get("V")), self.now_s())  # other pins: ignored
+        self.pins.set_servo(pin, int(command.get("V")), self._line_done_s)  # others: ignored
         return ERROR_NONE
 
     async def _f81(self, command: FirmwareCommand) -> int:

@@ -398,25 +398,28 @@ async def test_pin_guard_turns_a_valve_off(wire: Wire) -> None:
     assert 1.0 <= open_s <= 2.0 + 1e-9
 
 
-async def test_a_slow_host_does_not_cut_a_guarded_pin_short(wire: Wire,
+@pytest.mark.parametrize("command", ["F41 P8 V1 M0 Q2", "F44 P8 V1 W1 T100 M0 Q2"])
+async def test_a_slow_host_does_not_cut_a_guarded_pin_short(wire: Wire, command: str,
                                                            monkeypatch: pytest.MonkeyPatch
                                                            ) -> None:
     writes: list[PinWrite] = []
     wire.emulator.pins.on_write(8, writes.append)
     await configured(wire, {201: 8, 202: 2, 203: 1})
-    write_pin = wire.emulator._write_pin
+    code = command.split()[0]
+    handler = wire.emulator._handlers[code]
 
-    def late(pin: int, value: int, mode: int, at_s: float | None = None) -> None:
-        # the host stalls between the line's completion and the write: at the emulator's
-        # time scale, 1.5 firmware s pass that the firmware itself never spends there
+    async def late(parsed):  # type: ignore[no-untyped-def]
+        # the host stalls between the line's completion and the command's work: at the
+        # emulator's time scale, 1.5 firmware s pass that the firmware never spends there
         time.sleep(1.5 / wire.emulator.time_scale)
-        write_pin(pin, value, mode, at_s)
+        return await handler(parsed)
 
-    monkeypatch.setattr(wire.emulator, "_write_pin", late)
+    monkeypatch.setitem(wire.emulator._handlers, code, late)
     mark = wire.mark()
-    await wire.command("F41 P8 V1 M0 Q2")
+    await wire.command(command)
     await wire.until(lambda x: "R41 P8 V0 Q0" in x, since=mark)
-    open_s = writes[1].firmware_time_s - writes[0].firmware_time_s
+    off = next(w for w in writes if w.cause == "pin_guard")
+    open_s = off.firmware_time_s - writes[0].firmware_time_s
     assert 1.0 <= open_s <= 2.0 + 1e-9  # as without the stall: the write is due at the line
 
 
