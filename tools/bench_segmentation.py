@@ -107,11 +107,9 @@ def run_variant(variant: str, repeats: int, checkpoint: Path | None) -> dict[str
         onnx_path = ROOT / "models" / "segmentation.onnx"
         card_model = SegmentationModel.load(onnx_path)
         if checkpoint is None:
-            from tools.seg.from_onnx import load_fused_onnx
+            from tools.seg.from_onnx import unet_from_onnx
 
-            encoder = card_model.card.architecture.split("'")[1]  # "UNet, ResNet encoder 'lite'"
-            net = UNet(card_model.n_classes, encoder)
-            load_fused_onnx(net, onnx_path, torch.zeros(1, 3, 64, 64))
+            net = unet_from_onnx(onnx_path, card_model.n_classes, torch.zeros(1, 3, 64, 64))
         elif not checkpoint.is_file():
             raise SystemExit(f"no training checkpoint at {checkpoint}")
         else:

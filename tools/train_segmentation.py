@@ -28,6 +28,7 @@ import torch
 from torch.nn import functional as F
 
 from edge.garden.types import plant_catalog
+from edge.perception.model_card import ModelError, SegmentationCard, load_card
 from tools import card_text
 from tools.checkpoints import resume
 from tools.heldout import HeldOutSeedError, refuse_held_out
@@ -48,7 +49,7 @@ from tools.seg.export import (
     quantize_int8,
     write_card,
 )
-from tools.seg.from_onnx import freeze_batchnorm, load_card_json, load_fused_onnx
+from tools.seg.from_onnx import freeze_batchnorm, load_fused_onnx
 from tools.seg.unet import ENCODERS, UNet
 
 
@@ -135,20 +136,29 @@ def main() -> int:
     rng = np.random.default_rng(args.seed)
     init_note = None
     frozen_bn = False
+    # what the weights learnt before this run: the garden seeds of every earlier stage and
+    # the command of each, carried from the ONNX model's card or the checkpoint into the card
+    lineage_seeds: list[int] = []
+    history: list[str] = []
+    command = "python tools/train_segmentation.py " + " ".join(sys.argv[1:])
     if args.init_from and args.init_from.suffix == ".onnx":
         if args.export_only:
             ap.error("--export-only needs a torch checkpoint, not an ONNX model")
         try:
-            card = load_card_json(args.init_from)
+            init_card = load_card(args.init_from.with_suffix(".json"), SegmentationCard)
             load_fused_onnx(net, args.init_from, torch.zeros(1, 3, args.patch, args.patch))
-        except (OSError, ValueError, KeyError) as e:
+        except (ModelError, ValueError) as e:
             ap.error(f"--init-from {args.init_from}: {e}")
-        mean = np.asarray(card["normalisation"]["mean"], np.float32)
-        std = np.asarray(card["normalisation"]["std"], np.float32)
+        mean = np.asarray(init_card.normalisation.mean, np.float32)
+        std = np.asarray(init_card.normalisation.std, np.float32)
         frozen_bn = True
+        trained = (init_card.model_extra or {}).get("training", {})
+        lineage_seeds = [*trained.get("lineage_garden_seeds", []),
+                         *trained.get("garden_seeds", [])]
+        history = list(trained.get("history", []))
         init_note = (f"fine-tuned from {args.init_from.name}"
-                     f" ({card['training'].get('init') or 'trained by this tool'};"
-                     f" {card['training']['iterations']} iterations at the last stage)")
+                     f" ({trained.get('init') or 'trained by this tool'};"
+                     f" {trained.get('iterations')} iterations at the last stage)")
         print(f"initialised from {args.init_from}: {init_note}")
     elif args.init_from:
         init = torch.load(args.init_from, weights_only=False)
@@ -157,16 +167,28 @@ def main() -> int:
             mean = np.asarray(init["mean"], np.float32)
             std = np.asarray(init["std"], np.float32)
         frozen_bn = bool(init.get("frozen_bn", False))
+        lineage_seeds = list(init.get("lineage_garden_seeds", []))
+        history = list(init.get("history", []))
         init_note = (f"fine-tuned from a checkpoint of {init['iteration']} iterations"
                      f" ({init.get('note') or 'this tool, same data'})")
-        if args.export_only:
+        if args.export_only:  # the checkpoint is this stage: its ancestors stay as they are
             init_note, loss_at_init = init.get("note"), init.get("loss")
             args.iterations = start_at = int(init["iteration"])
+            command = init.get("command", command)
+        else:  # the checkpoint's own run is an earlier stage now
+            lineage_seeds += init.get("garden_seeds", [])
+            history += [init["command"]] if "command" in init else []
         print(f"initialised from {args.init_from}: {init_note}")
     if args.resume and ckpt_path.exists():
         checkpoint = resume(ckpt_path, net, opt, sched, rng)
         start, frozen_bn = checkpoint["iteration"], bool(checkpoint.get("frozen_bn", False))
+        lineage_seeds = list(checkpoint.get("lineage_garden_seeds", lineage_seeds))
+        history = list(checkpoint.get("history", history))
         print(f"resumed {ckpt_path} at iteration {start}")
+    try:
+        lineage_seeds = refuse_held_out("train_segmentation", lineage_seeds)
+    except HeldOutSeedError as e:
+        ap.error(f"--init-from {args.init_from}: the weights learnt from held-out gardens: {e}")
     sampler = PatchSampler(samples, args.patch, rng)
     w_t = torch.tensor(weights, dtype=torch.float32)
     mean_t = torch.tensor(mean).view(1, 3, 1, 1)
@@ -176,7 +198,9 @@ def main() -> int:
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict(), "iteration": iteration,
                     "rng": rng.bit_generator.state, "encoder": args.encoder, "note": init_note,
-                    "frozen_bn": frozen_bn,
+                    "frozen_bn": frozen_bn, "garden_seeds": training_seeds,
+                    "lineage_garden_seeds": lineage_seeds, "history": history,
+                    "command": command,
                     "loss": loss_avg,
                     "mean": mean.tolist(), "std": std.tolist()}, ckpt_path)
 
@@ -242,6 +266,8 @@ def main() -> int:
                            " with tools/aggregate_labels.py (tools/photo_dataset.py)"
                            if photos else ""),
                 "seed": args.seed, "garden_seeds": training_seeds,
+                "lineage_garden_seeds": lineage_seeds,
+                "history": [*history, command],
                 "iterations": args.iterations, "batch": args.batch,
                 "patch_px": args.patch, "lr": args.lr,
                 "augmentation": "shift, rotation, scale 0.8-1.25, flip, colour jitter, noise,"

@@ -16,6 +16,7 @@ from tools.seg.from_onnx import (  # noqa: E402
     FusedWeightsError,
     freeze_batchnorm,
     load_fused_onnx,
+    unet_from_onnx,
 )
 from tools.seg.unet import UNet  # noqa: E402
 
@@ -57,3 +58,12 @@ def test_another_architecture_is_refused_by_name(tmp_path: Path) -> None:
         load_fused_onnx(UNet(1, "lite"), path, torch.zeros(1, 3, 64, 64))
     with pytest.raises(FusedWeightsError, match="another architecture"):
         load_fused_onnx(UNet(11, "resnet18"), path, torch.zeros(1, 3, 64, 64))
+
+
+def test_the_encoder_is_read_from_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "seg.onnx"
+    export_onnx(_trained_like(11, 0), path, 64)
+    net = unet_from_onnx(path, 11, torch.zeros(1, 3, 64, 64))
+    assert net.encoder_name == "lite"
+    with pytest.raises(FusedWeightsError, match="no UNet of 1 classes"):
+        unet_from_onnx(path, 1, torch.zeros(1, 3, 64, 64))

@@ -51,3 +51,15 @@ def test_the_seeds_trained_on_come_from_the_samples_themselves():
     blank = np.zeros((2, 2, 3), np.uint8)
     with pytest.raises(ValueError, match="does not name its seed"):
         sample_garden_seeds([Sample(blank, blank[..., 0], 1, "somewhere")])
+
+
+@pytest.mark.parametrize("card", ["segmentation", "segmentation_int8", "prunepoints"])
+def test_the_shipped_models_name_their_training_gardens_and_none_is_held_out(card):
+    import json
+
+    from edge.perception.model_card import MODELS_DIR
+
+    training = json.loads((MODELS_DIR / f"{card}.json").read_text())["training"]
+    seeds = [*training.get("lineage_garden_seeds", []), *training["garden_seeds"]]
+    assert seeds and all(isinstance(s, int) for s in seeds)
+    assert refuse_held_out(card, seeds) == sorted(set(seeds))

@@ -10,13 +10,13 @@ their stored statistics: `freeze_batchnorm` keeps them so while the rest trains.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
+
+from tools.seg.unet import ENCODERS, UNet
 
 
 class FusedWeightsError(ValueError):
@@ -105,16 +105,18 @@ def load_fused_onnx(net: nn.Module, path: Path, example: torch.Tensor) -> int:
     return len(ours)
 
 
-def load_card_json(onnx_path: Path) -> dict[str, Any]:
-    """The model card (JSON) beside an ONNX file; OSError or ValueError naming the file."""
-    card_path = onnx_path.with_suffix(".json")
-    try:
-        card = json.loads(card_path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{card_path}: not a JSON model card ({e})") from e
-    if not isinstance(card, dict) or "normalisation" not in card:
-        raise ValueError(f"{card_path}: a model card needs its 'normalisation'")
-    return card
+def unet_from_onnx(path: Path, n_classes: int, example: torch.Tensor) -> UNet:
+    """A UNet of whichever encoder the exported file's convolutions fit, its weights loaded
+    (`load_fused_onnx`); FusedWeightsError when none fits."""
+    for encoder in ENCODERS:
+        net = UNet(n_classes, encoder)
+        try:
+            load_fused_onnx(net, path, example)
+        except FusedWeightsError:
+            continue
+        return net
+    raise FusedWeightsError(f"{path}: no UNet of {n_classes} classes with a"
+                            f" {' / '.join(ENCODERS)} encoder has its convolutions")
 
 
 def freeze_batchnorm(net: nn.Module) -> None:
