@@ -111,7 +111,8 @@ def main() -> int:
     src_x = np.stack([s.crop.image_bgr[..., ::-1] for s in source])
     src_y = np.stack([gaussian_heatmap(s.leaf_px, args.crop_px, args.sigma_px) for s in source])
     tgt_x = np.stack([s.crop.image_bgr[..., ::-1] for s in target])
-    tgt_y = np.stack([gaussian_heatmap(s.leaf_px, args.crop_px, args.sigma_px) for s in target])
+    tgt_y = (np.stack([gaussian_heatmap(s.leaf_px, args.crop_px, args.sigma_px)
+                       for s in target]) if args.target_labels else None)
     allx = np.concatenate([src_x, tgt_x]).astype(np.float32) / 255
     mean, std = allx.reshape(-1, 3).mean(0), allx.reshape(-1, 3).std(0) + 1e-6
     del allx
@@ -140,11 +141,11 @@ def main() -> int:
         si = rng.integers(len(source), size=args.batch)
         ti = rng.integers(len(target), size=args.batch)
         s_pairs = [augment(src_x[i], src_y[i], rng) for i in si]
-        t_pairs = [augment(tgt_x[i], tgt_y[i], rng) for i in ti]
+        t_pairs = [augment(tgt_x[i], None if tgt_y is None else tgt_y[i], rng) for i in ti]
         heat_s, dom_s = net(tensor([a for a, _ in s_pairs]), lam)
         heat_t, dom_t = net(tensor([a for a, _ in t_pairs]), lam)
         heat_loss = heatmap_loss(heat_s, s_pairs)
-        if args.target_labels:
+        if tgt_y is not None:
             heat_loss = 0.5 * (heat_loss + heatmap_loss(heat_t, t_pairs))
         dom_logits = torch.cat([dom_s, dom_t])[:, 0]
         dom_truth = torch.cat([torch.zeros(args.batch), torch.ones(args.batch)])

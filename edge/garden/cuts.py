@@ -74,7 +74,6 @@ ROTARY_NEIGHBOUR_TAKE = 0.62
 ROTARY_NEIGHBOUR_RATE = 0.065
 
 
-
 def rotary_cut_effect(regrow_days: int = LEAF_REGROW_DAYS) -> CutEffect:
     """The simulator's rotary cut, the twin's on average, for a leaf regrowth time of
     `regrow_days`: a plant heals that long times the share of cuts that take its leaves."""
