@@ -29,10 +29,11 @@ import numpy as np
 from drivers.sim.measure import CALIBRATION_PX_PER_CM
 from drivers.sim.render import OverheadFrame
 from drivers.sim.world import DEFAULT_CUT_MODELS, GardenWorld
+from edge.app.planner import image_shares
 from edge.garden.calibration import TABLE_II_1R_TOTALS, protocol_scenarios
 from edge.garden.cuts import LEAF_REGROW_DAYS, CutEffect, neighbours_hit, prune_point
 from edge.garden.metrics import GardenMetrics, metrics_from_labels
-from edge.garden.policy import AnalyticPolicy, PruningSchedule, canopy_shares
+from edge.garden.policy import AnalyticPolicy, PruningSchedule
 from edge.garden.types import load_parameter_set
 
 
@@ -88,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
             # the day's overhead image, as the service plans a whole session from one: the
             # policy judges over-representation on its label map, the points on its leaves
             frame = world.frame()
-            shares = canopy_shares(frame.labels, placement.type_names) or None
-            for decision in policy.decide(world.truth(), None, rng, shares=shares):
+            truth = world.truth()
+            for decision in policy.decide(truth, None, rng,
+                                          shares=image_shares(frame.labels, truth)):
                 now = world.truth()
                 point = prune_point(now, decision.plant_id, decision.rate)
                 if point is None:

@@ -33,7 +33,8 @@ def label_map_metrics(state: GardenState, seed: int,
 
 
 def label_map_shares(state: GardenState, seed: int,
-                     px_per_cm: float = CALIBRATION_PX_PER_CM) -> dict[str, float]:
+                     px_per_cm: float = CALIBRATION_PX_PER_CM) -> dict[str, float] | None:
     """Each type's share of the canopy in the same label map: what the service's policy
-    judges over-representation on (`edge.app.planner.image_shares`)."""
-    return canopy_shares(_labels(state, seed, px_per_cm), state.placement.type_names)
+    judges over-representation on; None without a canopy, when the policy judges on the
+    disks (both as `edge.app.planner.image_shares`)."""
+    return canopy_shares(_labels(state, seed, px_per_cm), state.placement.type_names) or None

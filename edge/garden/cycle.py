@@ -15,7 +15,7 @@ from edge.garden.sim import GardenSimulator
 from edge.garden.state import GardenState, Placement
 from edge.garden.types import ParameterSet
 
-Shares = Callable[[GardenState, int], Mapping[str, float]]
+Shares = Callable[[GardenState, int], Mapping[str, float] | None]
 """Each type's share of the canopy that a policy judges over-representation on, from a
 cycle's state and seed (the service's: the day's overhead label map,
 `drivers.sim.measure.label_map_shares`)."""
