@@ -8,9 +8,11 @@ Memory (`--memory`): for each variant (and the same network in PyTorch eager, wh
 the `train` extra: the shipped ONNX model's weights loaded back into the network, or a
 training checkpoint with `--checkpoint`) a fresh process loads
 the model, segments the image and reports its peak resident memory (whole process, model
-and Python included) and its seconds per image.
+and Python included) and its seconds per image. Operators (`--ops`): onnxruntime's own
+profile of the fp32 and int8 networks on a batch of four tiles, milliseconds per operator
+type, to show where the int8 graph's time goes.
 
-    python tools/bench_segmentation.py [--repeats 5] [--memory] [--checkpoint PATH]
+    python tools/bench_segmentation.py [--repeats 5] [--memory] [--ops] [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -91,6 +93,40 @@ def interleaved(repeats: int) -> tuple[dict[str, list[float]], dict[str, list[fl
     return times, network
 
 
+def op_profile(repeats: int) -> dict[str, dict[str, float]]:
+    """Milliseconds per batch of four tiles that onnxruntime spends in each operator type
+    (its optimised graph), for the fp32 and the int8 network."""
+    import os
+
+    import onnxruntime as ort
+
+    out: dict[str, dict[str, float]] = {}
+    for variant in ("fp32", "int8"):
+        model = onnx_model(variant)
+        tile = model.card.tile_px
+        batch = np.random.default_rng(0).standard_normal((4, 3, tile, tile)).astype(np.float32)
+        opts = ort.SessionOptions()
+        opts.enable_profiling, opts.log_severity_level = True, 3
+        opts.profile_file_prefix = str(Path(os.environ.get("TMPDIR", "/tmp")) / "bench_seg")
+        session = ort.InferenceSession(str(model.path), opts, providers=["CPUExecutionProvider"])
+        feeds = {model.card.onnx.input: batch}
+        for _ in range(repeats + 2):
+            session.run(None, feeds)
+        profile = Path(session.end_profiling())
+        per_op: dict[str, float] = {}
+        runs = 0
+        for event in json.loads(profile.read_text()):
+            if event.get("cat") == "Node" and event["name"].endswith("_kernel_time"):
+                op = event["args"]["op_name"]
+                per_op[op] = per_op.get(op, 0.0) + event["dur"] / 1000
+            elif event.get("name") == "model_run":
+                runs += 1
+        profile.unlink()
+        out[variant] = {op: ms / max(runs, 1) for op, ms in
+                        sorted(per_op.items(), key=lambda kv: -kv[1])}
+    return out
+
+
 def run_variant(variant: str, repeats: int, checkpoint: Path | None) -> dict[str, float]:
     image = test_image()
     if variant in ONNX_VARIANTS:
@@ -148,6 +184,8 @@ def main() -> int:
     ap.add_argument("--checkpoint", type=Path, default=None,
                     help="training checkpoint for the PyTorch eager row of --memory (default:"
                          " the shipped ONNX model's weights)")
+    ap.add_argument("--ops", action="store_true",
+                    help="also onnxruntime's profile of each network per operator type")
     ap.add_argument("--variant", help=argparse.SUPPRESS)
     ap.add_argument("--update-card", action="store_true",
                     help="write the figures into models/segmentation*.json")
@@ -191,6 +229,19 @@ def main() -> int:
           f" alone {net:.2f}x (the rest, resizing, tiling, softmax and argmax, is shared)")
     print(f"peak RSS of this process (all three loaded): "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    if args.ops:
+        profile = op_profile(args.repeats)
+        print("onnxruntime's profile, ms per batch of four tiles by operator type:")
+        for variant, per_op in profile.items():
+            total = sum(per_op.values())
+            top = ", ".join(f"{op} {ms:.2f}" for op, ms in list(per_op.items())[:6])
+            print(f"{variant:>14}: {total:.2f} ms: {top}")
+        conv32 = profile["fp32"].get("Conv", 0.0)
+        conv8 = profile["int8"].get("QLinearConv", 0.0)
+        if conv8:
+            rest = sum(profile["int8"].values()) - conv8
+            print(f"convolutions: fp32 {conv32:.2f} ms, int8 {conv8:.2f} ms"
+                  f" ({conv32 / conv8:.2f}x); the int8 graph's other operators {rest:.2f} ms")
     for variant in fresh.keys() - results.keys():
         results[variant] = fresh[variant]
     if args.update_card:

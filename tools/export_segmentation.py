@@ -5,9 +5,11 @@ a tile's time), and its int8 copy is quantised again, with uint8 activations and
 per-channel int8 weights (onnxruntime's fast U8S8 kernels), calibrated on tiles rendered
 from the model's own training gardens (never a held-out one).
 
-Needs the `train` extra's `onnx` (no torch). Rewrites MODEL and MODEL_int8 with their
-cards (the fp32 card's `export` says what was done), then prints how often the int8 and
-the fp32 copies agree on the calibration tiles' pixels.
+Its upsampling is made constant (tools/seg/onnx_graph.constant_upsampling), so that
+quantised tensors stay int8 through it. Needs the `train` extra's `onnx` (no torch).
+Rewrites MODEL and MODEL_int8 with their cards (the fp32 card's `export` says what was
+done), then prints how often the int8 and the fp32 copies agree on the calibration tiles'
+pixels.
 
     python tools/export_segmentation.py [--model models/segmentation.onnx] [--cycles 2]
 """
@@ -28,7 +30,7 @@ from edge.perception.segmentation import DEFAULT_MODEL, LOGITS, SOFTMAX, Segment
 from tools.heldout import refuse_held_out
 from tools.seg.data import garden_seeds, render_cycle
 from tools.seg.export import quantize_int8, write_card
-from tools.seg.onnx_graph import LOGITS_NAME, strip_final_softmax
+from tools.seg.onnx_graph import LOGITS_NAME, constant_upsampling, strip_final_softmax
 
 
 def calibration_tiles(card: dict, seed: int, cycles: int, days: list[int], tile_px: int
@@ -73,6 +75,22 @@ def main() -> int:
                           " exported graph (weights unchanged); the app applies it")
         write_card(card_path, card)
         print(f"{args.model}: the graph now gives logits")
+    if card["onnx"].get("side_multiple_px", 1) == 1:
+        with tempfile.TemporaryDirectory() as tmp:
+            fixed = Path(tmp) / args.model.name
+            multiple = constant_upsampling(args.model, fixed, card["tile_px"])
+            if multiple > 1:
+                args.model.write_bytes(fixed.read_bytes())
+        if multiple > 1:
+            card["onnx"]["side_multiple_px"] = multiple
+            card["export"] = "; ".join(filter(None, [
+                card.get("export"),
+                "tools/export_segmentation.py: upsampling by constant factors instead of"
+                " sizes read from other tensors at run time (weights and outputs unchanged on"
+                f" sides that are multiples of {multiple} px)"]))
+            write_card(card_path, card)
+            print(f"{args.model}: upsampling by constant factors; sides must be multiples"
+                  f" of {multiple} px")
     days = [int(d) for d in args.days.split(",")]
     tiles, seeds = calibration_tiles(card, args.data_seed, args.cycles, days, card["tile_px"])
     int8_path = args.model.with_name(args.model.stem + "_int8.onnx")

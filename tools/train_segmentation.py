@@ -235,7 +235,7 @@ def main() -> int:
         net.eval()
         onnx_path = args.export.with_suffix(".onnx")
         onnx_path.parent.mkdir(parents=True, exist_ok=True)
-        export_onnx(net, onnx_path, 256)
+        side_multiple_px = export_onnx(net, onnx_path, 256)
         catalog = plant_catalog()
         card = {
             "name": onnx_path.stem,
@@ -245,7 +245,8 @@ def main() -> int:
                             f" ({sum(p.numel() for p in net.parameters())} parameters)",
             "onnx": {"file": onnx_path.name, "opset": 17, "input": "image",
                      "input_layout": "NCHW float32 RGB, (x / 255 - mean) / std",
-                     "output": OUTPUT_NAME, "output_layout": OUTPUT_LAYOUT},
+                     "output": OUTPUT_NAME, "output_layout": OUTPUT_LAYOUT,
+                     "side_multiple_px": side_multiple_px},
             "classes": ["background", *catalog.names],
             "colours_rgb": [list(catalog.background_rgb), *[list(t.label_rgb)
                                                            for t in catalog.types]],

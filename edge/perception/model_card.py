@@ -22,6 +22,7 @@ class OnnxIO(BaseModel):
     input: str
     output: str
     output_layout: str = ""
+    side_multiple_px: int = Field(default=1, ge=1)  # input height and width divide by it
 
 
 class Normalisation(BaseModel):

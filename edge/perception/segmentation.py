@@ -88,10 +88,18 @@ class SegmentationModel:
             raise ModelError(f"model card of {path}: output layout"
                              f" {card.onnx.output_layout!r} is not one of"
                              f" {', '.join(map(repr, OUTPUT_LAYOUTS))}")
+        if card.tile_px % card.onnx.side_multiple_px:
+            raise ModelError(f"model card of {path}: {card.tile_px} px tiles, but the graph"
+                             f" takes sides that are multiples of {card.onnx.side_multiple_px}"
+                             " px only")
         session = open_session(path, threads)
         check_io(session, path, card.onnx.input, card.onnx.output, 3)
         model = cls(session, card, path, flip_tta=flip_tta)
-        out = model._run(np.zeros((1, 3, card.tile_px, card.tile_px), np.float32))
+        try:
+            out = model._run(np.zeros((1, 3, card.tile_px, card.tile_px), np.float32))
+        except Exception as exc:  # onnxruntime's errors have no common base class
+            raise ModelError(f"model {path} cannot run a {card.tile_px} px tile:"
+                             f" {str(exc).splitlines()[0]}") from None
         if out.shape != (1, len(expected), card.tile_px, card.tile_px):
             raise ModelError(f"model {path} gives output shape {out.shape},"
                              f" expected (1, {len(expected)}, {card.tile_px}, {card.tile_px})")

@@ -172,3 +172,17 @@ def test_the_int8_copy_labels_a_garden_as_the_fp32_model_does(model, garden) -> 
     a = model.segment(frame.image_bgr, 5.8).labels
     b = int8.segment(frame.image_bgr, 5.8).labels
     assert (a == b).mean() > 0.97
+
+
+def test_a_tile_the_graph_cannot_take_is_refused_with_its_size(tmp_path) -> None:
+    onnx, card = _copy_model(tmp_path)
+    multiple = card["onnx"]["side_multiple_px"]
+    assert multiple > 1  # the shipped graph upsamples by constant factors
+    (tmp_path / "m.json").write_text(json.dumps({**card, "tile_px": 5 * multiple + 8}))
+    with pytest.raises(ModelError, match=f"multiples of {multiple} px"):
+        SegmentationModel.load(onnx)
+    # a card that does not say so: the warm-up tile fails, and the error names its size
+    (tmp_path / "m.json").write_text(json.dumps({
+        **card, "tile_px": 5 * multiple + 8, "onnx": {**card["onnx"], "side_multiple_px": 1}}))
+    with pytest.raises(ModelError, match=f"cannot run a {5 * multiple + 8} px tile"):
+        SegmentationModel.load(onnx)

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tools.seg.onnx_graph import LOGITS_NAME
+from tools.seg.onnx_graph import LOGITS_NAME, constant_upsampling
 
 if TYPE_CHECKING:
     import torch
@@ -19,8 +19,9 @@ INPUT_NAME, OUTPUT_NAME = "image", LOGITS_NAME
 OUTPUT_LAYOUT = "NCHW float32 logits"  # the app's softmax is faster than onnxruntime's
 
 
-def export_onnx(net: torch.nn.Module, path: Path, tile_px: int) -> None:
-    """Write `net` as one ONNX file: (N, 3, H, W) float32 -> (N, C, H, W) logits."""
+def export_onnx(net: torch.nn.Module, path: Path, tile_px: int) -> int:
+    """Write `net` as one ONNX file: (N, 3, H, W) float32 -> (N, C, H, W) logits, its
+    upsampling by constant factors; returns the number of px H and W must be multiples of."""
     import torch
 
     net.eval()
@@ -31,6 +32,7 @@ def export_onnx(net: torch.nn.Module, path: Path, tile_px: int) -> None:
         dynamic_axes={INPUT_NAME: {0: "batch", 2: "height", 3: "width"},
                       OUTPUT_NAME: {0: "batch", 2: "height", 3: "width"}},
     )
+    return constant_upsampling(path, path, tile_px, INPUT_NAME)
 
 
 def write_card(path: Path, card: dict[str, object]) -> None:
@@ -58,7 +60,7 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration: Sequence[np.nda
             return None if x is None else {INPUT_NAME: x[None].astype(np.float32)}
 
     pre = int8_path.with_suffix(".pre.onnx")
-    quant_pre_process(str(fp32_path), str(pre))
+    quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
     try:
         quantize_static(str(pre), str(int8_path), Reader(), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=QuantType.QUInt8,
