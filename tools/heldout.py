@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.sim.appearance import TWIN_LOOKS_SEEDS
 from edge.garden.placement import random_placement
 from edge.garden.state import Placement
 from edge.garden.types import plant_catalog
@@ -54,11 +55,17 @@ class HeldOutSeedError(ValueError):
 
 def refuse_held_out(tool: str, garden_seeds: Iterable[int]) -> list[int]:
     """The training garden seeds, sorted; HeldOutSeedError naming the clash when any of
-    them is a held-out garden's."""
+    them is a held-out garden's or the looks of the twin service's gardens (the demo's)."""
     seeds = sorted({int(s) for s in garden_seeds})
     clash = sorted(set(seeds) & set(HELD_OUT_SEEDS))
     if clash:
         raise HeldOutSeedError(
             f"{tool}: garden seeds {clash} are held-out gardens (tools/heldout.py,"
             f" {HELD_OUT_SEEDS[0]}-{HELD_OUT_SEEDS[-1]}); choose another --seed")
+    twin = [s for s in seeds if s in TWIN_LOOKS_SEEDS]
+    if twin:
+        raise HeldOutSeedError(
+            f"{tool}: garden seeds {twin[:5]}{' ...' if len(twin) > 5 else ''} are the looks"
+            f" of the twin service's and the demo's gardens ({TWIN_LOOKS_SEEDS.start}-"
+            f"{TWIN_LOOKS_SEEDS.stop - 1}, drivers/sim/appearance.py); choose another --seed")
     return seeds

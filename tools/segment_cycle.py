@@ -7,7 +7,11 @@ the previous day's true disks) and writes DIR/day_NNN.png in the label colours, 
 model's scale. `tools/eval_tracking.py --labels DIR` then tracks those maps against the
 true disks of the same run.
 
-    python tools/segment_cycle.py --out out/model_labels [--prior] [--seed 0]
+The garden is the twin service's of cycle `--seed`: its growth seeded by the cycle, its
+looks by the twin's reserved seed for it (drivers/sim/appearance.py), which no model was
+trained on.
+
+    python tools/segment_cycle.py --out out/model_labels [--prior] [--seed 1]
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead, twin_looks_seed
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import GardenState, Placement, load_placement
 from edge.garden.types import ParameterSet, load_parameter_set
@@ -30,14 +34,15 @@ from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
 
 
 def segmented_days(placement: Placement, params: ParameterSet, days: int, seed: int,
-                   model: SegmentationModel, *, prior: bool = True
-                   ) -> Iterator[tuple[GardenState, np.ndarray]]:
-    """Each day 1..`days` of the garden (simulator and looks seeded by `seed`): its true
+                   model: SegmentationModel, *, prior: bool = True,
+                   looks_seed: int | None = None) -> Iterator[tuple[GardenState, np.ndarray]]:
+    """Each day 1..`days` of the garden (simulator and, unless `looks_seed` is given, looks
+    seeded by `seed`): its true
     state and the model's label map (model scale) of the twin camera's image at PX_PER_CM,
     segmented as on the Pi, with the location prior of the previous day's true disks when
     `prior`."""
     sim = GardenSimulator(placement, params, seed)
-    appearance = GardenAppearance(seed)
+    appearance = GardenAppearance(seed if looks_seed is None else looks_seed)
     for _ in range(days):
         previous = sim.state()
         sim.step()
@@ -54,15 +59,20 @@ def main() -> int:
     ap.add_argument("--placement", default="paper-20")
     ap.add_argument("--params", default="calibrated")
     ap.add_argument("--days", type=int, default=60)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=1, help="the twin garden's cycle (1..10000)")
     ap.add_argument("--prior", action="store_true", help="use the location prior")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
+    try:
+        looks_seed = twin_looks_seed(args.seed)
+    except ValueError as e:
+        ap.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
     model = SegmentationModel.load(args.model)
     for state, labels in segmented_days(load_placement(args.placement),
                                         load_parameter_set(args.params), args.days, args.seed,
-                                        model, prior=args.prior):
+                                        model, prior=args.prior,
+                                        looks_seed=looks_seed):
         cv2.imwrite(str(args.out / f"day_{state.day:03d}.png"), colour_mask(labels))
         print(f"\rday {state.day}/{args.days}", end="", flush=True)
     print(f"\nwrote {args.days} label maps to {args.out}")

@@ -10,12 +10,14 @@
 """
 
 from drivers.sim.appearance import (
+    TWIN_LOOKS_SEEDS,
     YOUNG_RADIUS_CM,
     CutRecord,
     DrawnLeaf,
     GardenAppearance,
     Leaf,
     PlantAppearance,
+    twin_looks_seed,
 )
 from drivers.sim.camera import OnboardCamera, OnboardFrame, render_onboard
 from drivers.sim.onboard import CaptureConditions, render_onboard_view
@@ -36,6 +38,7 @@ from drivers.sim.textures import DayLighting
 __all__ = [
     "PAPER_FULL_BED_PX",
     "PX_PER_CM",
+    "TWIN_LOOKS_SEEDS",
     "YOUNG_RADIUS_CM",
     "CaptureConditions",
     "CutRecord",
@@ -57,4 +60,5 @@ __all__ = [
     "render_onboard_view",
     "render_overhead",
     "rgb_to_labels",
+    "twin_looks_seed",
 ]

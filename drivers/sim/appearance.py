@@ -494,6 +494,21 @@ class PlantAppearance:
         return centre
 
 
+TWIN_LOOKS_SEEDS = range(7_800_001, 7_810_001)
+"""The appearance seeds of the twin service's gardens (the demo's included): cycle N looks
+like seed 7_800_000 + N. The training tools refuse this range (tools/heldout.py), so the
+garden the service and the demo show is never one a model learnt from."""
+
+
+def twin_looks_seed(cycle: int) -> int:
+    """The appearance seed of the twin's garden of cycle `cycle` (1..10000)."""
+    seed = TWIN_LOOKS_SEEDS.start - 1 + cycle
+    if seed not in TWIN_LOOKS_SEEDS:
+        raise ValueError(f"twin garden cycle must lie in 1..{len(TWIN_LOOKS_SEEDS)},"
+                         f" got {cycle}")
+    return seed
+
+
 class GardenAppearance:
     """The looks of all plants of a garden, generated lazily per plant from one seed, and the
     cuts made to them.

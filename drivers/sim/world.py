@@ -126,12 +126,14 @@ def _blade_area_cm2(polygons: tuple[np.ndarray, ...]) -> float:
 class GardenWorld:
     """The simulated garden of one bed half (see the module docstring).
 
-    `seed` fixes germination, looks and the cuts' chances; `px_per_cm` is the overhead
-    camera's scale; `watering` says where the water comes from.
+    `seed` fixes germination and the cuts' chances, and the looks unless `looks_seed` is
+    given; `px_per_cm` is the overhead camera's scale; `watering` says where the water
+    comes from.
     """
 
     def __init__(self, placement: Placement, params: ParameterSet, *, seed: int = 0,
-                 px_per_cm: float = 4.0, watering: Watering = "tools",
+                 looks_seed: int | None = None, px_per_cm: float = 4.0,
+                 watering: Watering = "tools",
                  cut_models: Mapping[str, CutModel] | None = None,
                  regrow_days: int | None = LEAF_REGROW_DAYS) -> None:
         if watering not in ("tools", "protocol"):
@@ -139,7 +141,8 @@ class GardenWorld:
         self.placement = placement
         self.params = params
         self.sim = GardenSimulator(placement, params, seed)
-        self.appearance = GardenAppearance(seed=seed, regrow_days=regrow_days)
+        self.appearance = GardenAppearance(seed=seed if looks_seed is None else looks_seed,
+                                           regrow_days=regrow_days)
         self.px_per_cm = px_per_cm
         self.watering: Watering = watering
         self.cut_models = dict(cut_models or DEFAULT_CUT_MODELS)

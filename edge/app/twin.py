@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from drivers.camera import CameraError, TwinSource
-from drivers.sim import OnboardCamera
+from drivers.sim import OnboardCamera, twin_looks_seed
 from drivers.sim.world import GardenWorld
 from edge.app.clock import Clock
 from edge.app.config import AppConfig, PerceptionConfig
@@ -23,8 +23,10 @@ from edge.garden.types import ParameterSet
 def twin_world(config: AppConfig, placement: Placement, params: ParameterSet,
                clock: Clock) -> GardenWorld:
     """The simulated garden, grown by the protocol until the day before the service takes it
-    over; with the firmware emulator, the tools water and cut it through the wire."""
+    over; with the firmware emulator, the tools water and cut it through the wire. Its looks
+    come from the twin's reserved seeds, which no model was trained on."""
     world = GardenWorld(placement, params, seed=config.garden.cycle,
+                        looks_seed=twin_looks_seed(config.garden.cycle),
                         px_per_cm=config.camera.twin_px_per_cm,
                         watering="tools" if config.hardware.farmbot == "emulator"
                         else "protocol",

@@ -69,3 +69,17 @@ def test_the_twin_camera_grows_the_garden_to_the_day_it_shoots(tmp_path: Path) -
     clock.jump_to(dt.datetime(2026, 5, 6, 12, 0, tzinfo=dt.UTC))
     image, labels = camera.render()
     assert world.sim.day == 5 and image.shape[:2] == (150, 150) and labels is not None
+
+
+def test_the_twin_garden_wears_looks_no_model_was_trained_on(tmp_path: Path) -> None:
+    from drivers.sim import TWIN_LOOKS_SEEDS
+
+    config = parse_config({"garden": {"cycle": 3, "cycle_start": dt.date(2026, 5, 1),
+                                      "timezone": "UTC", "placement": "paper-16"},
+                           "camera": {"source": "twin", "twin_px_per_cm": 1.0,
+                                      "px_per_cm": 1.0},
+                           "service": {"data_dir": str(tmp_path)}}, "test", env={})
+    clock = SimClock(dt.datetime(2026, 5, 3, 12, 0, tzinfo=dt.UTC), 0.0)
+    world = twin_world(config, load_placement("paper-16"), load_parameter_set("calibrated"),
+                       clock)
+    assert world.appearance.seed == 7_800_003 and world.appearance.seed in TWIN_LOOKS_SEEDS

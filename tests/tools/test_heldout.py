@@ -63,3 +63,15 @@ def test_the_shipped_models_name_their_training_gardens_and_none_is_held_out(car
     seeds = [*training.get("lineage_garden_seeds", []), *training["garden_seeds"]]
     assert seeds and all(isinstance(s, int) for s in seeds)
     assert refuse_held_out(card, seeds) == sorted(set(seeds))
+
+
+def test_the_twin_services_looks_are_refused_for_training():
+    from drivers.sim import twin_looks_seed
+
+    demo_looks = twin_looks_seed(1)  # the demo's default cycle
+    assert demo_looks not in segmentation_garden_seeds(20, 1)  # the seed 1 of old
+    with pytest.raises(HeldOutSeedError, match="looks of the twin service's and the demo's"):
+        refuse_held_out("train_segmentation", segmentation_garden_seeds(2, 7800))
+    with pytest.raises(ValueError, match=r"cycle must lie in 1\.\.10000"):
+        twin_looks_seed(0)
+
