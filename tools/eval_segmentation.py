@@ -33,13 +33,21 @@ from tools.heldout import HeldOutGarden, held_out_gardens
 CAMERA_PX_PER_CM = PX_PER_CM  # the twin camera's, the paper's scale
 
 
-def iou_per_class(pred: np.ndarray, truth: np.ndarray, n_classes: int) -> dict[int, float]:
-    """IoU of each label present in either map."""
+def overlap_px(pred: np.ndarray, truth: np.ndarray, n_classes: int
+               ) -> dict[int, tuple[int, int, int]]:
+    """Per label present in either map: (intersection, union, truth) in pixels."""
     idx = truth.astype(np.int64) * n_classes + pred.astype(np.int64)
     conf = np.bincount(idx.ravel(), minlength=n_classes * n_classes).reshape(n_classes, n_classes)
-    tp = np.diag(conf).astype(float)
+    tp = np.diag(conf)
     union = conf.sum(0) + conf.sum(1) - tp
-    return {c: float(tp[c] / union[c]) for c in range(n_classes) if union[c] > 0}
+    in_truth = conf.sum(1)
+    return {c: (int(tp[c]), int(union[c]), int(in_truth[c])) for c in range(n_classes)
+            if union[c] > 0}
+
+
+def iou_per_class(pred: np.ndarray, truth: np.ndarray, n_classes: int) -> dict[int, float]:
+    """IoU of each label present in either map."""
+    return {c: tp / union for c, (tp, union, _) in overlap_px(pred, truth, n_classes).items()}
 
 
 def evaluate(model: SegmentationModel, days: list[int], garden: HeldOutGarden,
@@ -63,15 +71,19 @@ def evaluate(model: SegmentationModel, days: list[int], garden: HeldOutGarden,
                 seg = model.segment(frame.image_bgr, CAMERA_PX_PER_CM, prior)
                 h, w = seg.labels.shape
                 truth = cv2.resize(frame.labels, (w, h), interpolation=cv2.INTER_NEAREST)
-                ious = iou_per_class(seg.labels, truth, n)
-                in_truth = set(np.unique(truth).tolist())
+                counts = overlap_px(seg.labels, truth, n)
+                ious = {c: tp / union for c, (tp, union, _) in counts.items()}
+                in_truth = {c for c, (_, _, px) in counts.items() if px > 0}
                 row[name] = {"mean_iou": float(np.mean(list(ious.values()))),
                              # the other convention: a class absent from the truth is not
                              # scored, even where the model predicted it
                              "mean_iou_truth_classes": float(np.mean(
                                  [v for c, v in ious.items() if c in in_truth])),
                              "per_class": {model.card.classes[c]: round(v, 4)
-                                           for c, v in ious.items()}}
+                                           for c, v in ious.items()},
+                             # (intersection, union, truth) px, for the other conventions
+                             "per_class_px": {model.card.classes[c]: list(v)
+                                              for c, v in counts.items()}}
             out[sim.day] = row
         previous = sim.state()
     return out
@@ -101,10 +113,13 @@ def main() -> int:
         print(f"{day:>4}{a['mean']:>16.3f}{a['worst']:>7.3f}{b['mean']:>13.3f}{b['worst']:>7.3f}"
               f"   {b['mean_truth_classes']:.3f} / {b['worst_truth_classes']:.3f}")
     for day in (d for d in (30,) if d in days):
-        print(f"day {day}, with the prior, per class over the gardens where it is present:"
-              " mean / worst")
+        print(f"day {day}, with the prior, per class: mean / worst over the gardens where it"
+              " is in the truth or the prediction | where it is in the truth | pooled")
         for c, v in summary["per_class"][day].items():
-            print(f"  {c:<15}{v['mean']:.3f} / {v['worst']:.3f}  ({v['gardens']} gardens)")
+            truth = ("   -  /   -  " if v["mean_truth_gardens"] is None else
+                     f"{v['mean_truth_gardens']:.3f} / {v['worst_truth_gardens']:.3f}")
+            print(f"  {c:<15}{v['mean']:.3f} / {v['worst']:.3f} ({v['gardens']:>2})"
+                  f" | {truth} ({v['truth_gardens']:>2}) | {v['pooled']:.3f}")
     if args.update_card:
         card_path = args.model.with_suffix(".json")
         card = json.loads(card_path.read_text())
@@ -138,13 +153,26 @@ def summarise(results: dict[str, dict[int, dict[str, object]]],
                         "mean_truth_classes": round(float(np.mean(truth_only)), 4),
                         "worst_truth_classes": round(float(np.min(truth_only)), 4)}
         out["days"][day] = row
-        per: dict[str, list[float]] = {}
+        # per class, three conventions: over the gardens where it is in the truth or the
+        # prediction (a false alarm in a garden without it scores 0), over those where it is
+        # in the truth, and pooled (all gardens' pixels as one image)
+        per: dict[str, list[tuple[int, int, int]]] = {}
         for r in results.values():
-            for c, v in r[day]["prior"]["per_class"].items():  # type: ignore[index]
-                per.setdefault(c, []).append(float(v))
-        out["per_class"][day] = {c: {"mean": round(float(np.mean(v)), 4),
-                                     "worst": round(float(np.min(v)), 4), "gardens": len(v)}
-                                 for c, v in per.items()}
+            for c, v in r[day]["prior"]["per_class_px"].items():  # type: ignore[index]
+                per.setdefault(c, []).append(tuple(v))
+        out["per_class"][day] = {}
+        for c, rows in per.items():
+            any_ious = [tp / union for tp, union, _ in rows]
+            truth_ious = [tp / union for tp, union, px in rows if px > 0]
+            out["per_class"][day][c] = {
+                "mean": round(float(np.mean(any_ious)), 4),
+                "worst": round(float(np.min(any_ious)), 4), "gardens": len(any_ious),
+                "mean_truth_gardens": round(float(np.mean(truth_ious)), 4) if truth_ious
+                else None,
+                "worst_truth_gardens": round(float(np.min(truth_ious)), 4) if truth_ious
+                else None,
+                "truth_gardens": len(truth_ious),
+                "pooled": round(sum(r[0] for r in rows) / sum(r[1] for r in rows), 4)}
     return out
 
 
