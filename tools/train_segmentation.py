@@ -83,6 +83,10 @@ def main() -> int:
                          " norms then train on their stored statistics")
     ap.add_argument("--export", type=Path, help="ONNX path stem, e.g. models/segmentation")
     ap.add_argument("--int8", action="store_true", help="also write a static int8 model")
+    ap.add_argument("--lineage-from", type=Path, default=None,
+                    help="model card whose training gardens and history come before those an"
+                         " --init-from checkpoint records (for checkpoints that predate the"
+                         " records: the card of the model exported from them)")
     ap.add_argument("--export-only", action="store_true",
                     help="export the --init-from checkpoint as it is, without training")
     args = ap.parse_args()
@@ -163,6 +167,10 @@ def main() -> int:
     elif args.init_from:
         init = torch.load(args.init_from, weights_only=False)
         net.load_state_dict(init["model"])
+        if "lineage_garden_seeds" not in init and args.lineage_from is None:
+            ap.error(f"--init-from {args.init_from}: the checkpoint does not record the gardens"
+                     " its weights learnt from before its own run (it predates the records);"
+                     " give --lineage-from with the card of a model exported from it")
         if "mean" in init and "std" in init:  # keep the normalisation the weights learnt
             mean = np.asarray(init["mean"], np.float32)
             std = np.asarray(init["std"], np.float32)
@@ -179,6 +187,19 @@ def main() -> int:
             lineage_seeds += init.get("garden_seeds", [])
             history += [init["command"]] if "command" in init else []
         print(f"initialised from {args.init_from}: {init_note}")
+    if args.lineage_from is not None:
+        if not args.init_from or args.init_from.suffix == ".onnx":
+            ap.error("--lineage-from completes a torch checkpoint's --init-from")
+        try:
+            ancestors = (load_card(args.lineage_from, SegmentationCard).model_extra or {}
+                         ).get("training", {})
+        except ModelError as e:
+            ap.error(f"--lineage-from: {e}")
+        if "garden_seeds" not in ancestors:
+            ap.error(f"--lineage-from {args.lineage_from}: the card names no training gardens")
+        lineage_seeds = [*ancestors.get("lineage_garden_seeds", []), *ancestors["garden_seeds"],
+                         *lineage_seeds]
+        history = [*ancestors.get("history", []), *history]
     if args.resume and ckpt_path.exists():
         checkpoint = resume(ckpt_path, net, opt, sched, rng)
         start, frozen_bn = checkpoint["iteration"], bool(checkpoint.get("frozen_bn", False))
