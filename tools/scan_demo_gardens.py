@@ -6,7 +6,8 @@ For each seed, grows the paper-20 placement for 60 days without pruning in the s
 twin's exact label map, as the paper measured Table II. Prints the seed's diversity,
 coverage and largest per-type error against 1L, and whether it lies within the issue's
 tolerances (0.03 per type and on diversity, 0.05 on coverage); then how many seeds did.
-The demo (`polyprune demo --seed N`) grows the same garden in the twin, watered by its tools.
+The demo (`polyprune demo --seed N`) grows the same garden in the twin, watered by its tools;
+the label maps wear the twin's looks of that cycle, as the demo's do.
 
     python tools/scan_demo_gardens.py --seeds 1-200
 """
@@ -16,14 +17,22 @@ from __future__ import annotations
 import argparse
 import sys
 
+from drivers.sim import twin_looks_seed
 from drivers.sim.measure import label_map_metrics
 from edge.garden.calibration import TABLE_II_1L, TABLE_II_1L_TOTALS, evaluate
-from edge.garden.state import load_placement
+from edge.garden.metrics import GardenMetrics
+from edge.garden.state import GardenState, load_placement
 from edge.garden.types import load_parameter_set
 
 TYPE_TOLERANCE = 0.03
 DIVERSITY_TOLERANCE = 0.03
 COVERAGE_TOLERANCE = 0.05
+
+
+def demo_garden_metrics(state: GardenState, seed: int) -> GardenMetrics:
+    """The label-map metrics of the demo's garden of cycle `seed`, in the twin's looks for
+    it (drivers/sim/appearance.twin_looks_seed)."""
+    return label_map_metrics(state, twin_looks_seed(seed))
 
 
 def seed_range(text: str) -> range:
@@ -49,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'seed':>6}{'diversity':>11}{'coverage':>10}{'worst type':>16}{'error':>8}  within")
     within = []
     for seed in args.seeds:
-        s = evaluate(params, [(placement, seed)], measure=label_map_metrics)
+        s = evaluate(params, [(placement, seed)], measure=demo_garden_metrics)
         errors = {n: s.normalised[n] - v for n, v in TABLE_II_1L.items()}
         worst = max(errors, key=lambda n: abs(errors[n]))
         ok = (abs(errors[worst]) <= TYPE_TOLERANCE

@@ -15,7 +15,7 @@ from edge.garden.sim import GardenSimulator
 from edge.garden.state import load_placement
 from edge.garden.types import load_parameter_set
 from edge.perception.cli import colour_mask
-from tools.photo_dataset import main, tile_origins
+from tools.photo_dataset import HALF_BED_CM, main, tile_origins
 from tools.seg.data import Sample, load_samples, sample_garden_seeds
 
 
@@ -46,15 +46,22 @@ def test_tiles_cover_the_photo_with_the_last_flush():
     assert tile_origins(400, 435) == []
 
 
+def _tile_px() -> int:
+    """A bed half at the shipped segmentation model's scale (its training samples' size)."""
+    from edge.perception.segmentation import DEFAULT_MODEL, SegmentationModel
+
+    return round(HALF_BED_CM * SegmentationModel.load(DEFAULT_MODEL).card.px_per_cm)
+
+
 def test_a_photo_becomes_tiles_at_the_models_scale(photo: Path, tmp_path: Path):
     out = tmp_path / "photos.npz"
     assert main([str(write_manifest(photo)), "--out", str(out)]) == 0
     samples = load_samples(out)
-    assert len(samples) == 1  # a 150 cm half is one tile at 2.9 px/cm
-    s = samples[0]
-    assert s.image_rgb.shape == (435, 435, 3) and s.labels.shape == (435, 435)
+    assert len(samples) == 1  # a 150 cm half is one tile at the model's scale
+    s, tile = samples[0], _tile_px()
+    assert s.image_rgb.shape == (tile, tile, 3) and s.labels.shape == (tile, tile)
     assert s.cycle == "photo-bed-a" and s.day == 30
-    truth = cv2.resize(np.load(photo / "labels.npy"), (435, 435),
+    truth = cv2.resize(np.load(photo / "labels.npy"), (tile, tile),
                        interpolation=cv2.INTER_NEAREST)
     assert (s.labels == truth).mean() > 0.99  # the corrected mask's labels, at model scale
     # photos carry no twin garden seed: the held-out guard skips them, not the others
@@ -65,7 +72,7 @@ def test_a_photo_becomes_tiles_at_the_models_scale(photo: Path, tmp_path: Path):
 def test_bad_manifests_and_masks_are_refused_by_name(photo: Path, tmp_path: Path):
     with pytest.raises(UserError, match="has no 'day'"):
         main([str(_without(photo, "day")), "--out", str(tmp_path / "x.npz")])
-    with pytest.raises(UserError, match="smaller than one 435 px tile"):
+    with pytest.raises(UserError, match=f"smaller than one {_tile_px()} px tile"):
         main([str(write_manifest(photo, px_per_cm=12.0)), "--out", str(tmp_path / "x.npz")])
     bad = cv2.imread(str(photo / "day30_mask.png"))
     bad[5, 7] = (1, 2, 3)
