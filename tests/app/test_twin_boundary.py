@@ -55,15 +55,22 @@ def test_a_service_without_the_twin_camera_never_imports_the_twin(tmp_path: Path
     assert json.loads(proc.stdout.splitlines()[-1]) == []
 
 
-def test_the_twin_camera_grows_the_garden_to_the_day_it_shoots(tmp_path: Path) -> None:
-    config = parse_config({"garden": {"cycle_start": dt.date(2026, 5, 1), "timezone": "UTC",
-                                      "placement": "paper-16"},
+def _twin(tmp_path: Path, cycle: int = 1):
+    """The service's twin garden of paper-16 in `cycle`, on day 2 of a 1 px/cm twin camera:
+    its config, clock and world."""
+    config = parse_config({"garden": {"cycle": cycle, "cycle_start": dt.date(2026, 5, 1),
+                                      "timezone": "UTC", "placement": "paper-16"},
                            "camera": {"source": "twin", "twin_px_per_cm": 1.0,
                                       "px_per_cm": 1.0},
                            "service": {"data_dir": str(tmp_path)}}, "test", env={})
     clock = SimClock(dt.datetime(2026, 5, 3, 12, 0, tzinfo=dt.UTC), 0.0)
     world = twin_world(config, load_placement("paper-16"), load_parameter_set("calibrated"),
                        clock)
+    return config, clock, world
+
+
+def test_the_twin_camera_grows_the_garden_to_the_day_it_shoots(tmp_path: Path) -> None:
+    config, clock, world = _twin(tmp_path)
     assert world.sim.day == 1  # grown by the protocol until the day before the service
     camera = twin_overhead_camera(world, GardenSchedule(config.garden, config.schedule), clock)
     clock.jump_to(dt.datetime(2026, 5, 6, 12, 0, tzinfo=dt.UTC))
@@ -74,12 +81,5 @@ def test_the_twin_camera_grows_the_garden_to_the_day_it_shoots(tmp_path: Path) -
 def test_the_twin_garden_wears_looks_no_model_was_trained_on(tmp_path: Path) -> None:
     from drivers.sim import TWIN_LOOKS_SEEDS
 
-    config = parse_config({"garden": {"cycle": 3, "cycle_start": dt.date(2026, 5, 1),
-                                      "timezone": "UTC", "placement": "paper-16"},
-                           "camera": {"source": "twin", "twin_px_per_cm": 1.0,
-                                      "px_per_cm": 1.0},
-                           "service": {"data_dir": str(tmp_path)}}, "test", env={})
-    clock = SimClock(dt.datetime(2026, 5, 3, 12, 0, tzinfo=dt.UTC), 0.0)
-    world = twin_world(config, load_placement("paper-16"), load_parameter_set("calibrated"),
-                       clock)
+    _, _, world = _twin(tmp_path, cycle=3)
     assert world.appearance.seed == 7_800_003 and world.appearance.seed in TWIN_LOOKS_SEEDS
