@@ -75,3 +75,21 @@ def test_the_twin_services_looks_are_refused_for_training():
     with pytest.raises(ValueError, match=r"cycle must lie in 1\.\.10000"):
         twin_looks_seed(0)
 
+
+
+def test_lone_plant_looks_are_drawn_again_when_reserved():
+    import numpy as np
+
+    from tools.pp.data import lone_plant_looks_seed
+
+    class Draws:  # a generator whose first draws fall on reserved seeds
+        def __init__(self, values: list[int]) -> None:
+            self.values = values
+
+        def integers(self, high: int) -> int:
+            return self.values.pop(0)
+
+    reserved = [7_800_001, HELD_OUT_SEEDS[0], 12345]
+    assert lone_plant_looks_seed(Draws(reserved)) == 12345  # type: ignore[arg-type]
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    assert lone_plant_looks_seed(a) == int(b.integers(1 << 30))  # ordinary draws unchanged

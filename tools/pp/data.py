@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, TWIN_LOOKS_SEEDS, GardenAppearance, render_overhead
 from edge.garden.placement import random_placement
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import Bed, Disk, GardenState, Placement, Plant, Stage
@@ -69,6 +69,17 @@ def _crop_samples(frame, state: GardenState, crop_px: int, min_radius_cm: float,
     return out
 
 
+def lone_plant_looks_seed(rng: np.random.Generator) -> int:
+    """A random appearance seed for a lone plant, never a held-out garden's or the twin
+    service's (those draws are drawn again, so every other draw stays as it was)."""
+    from tools.heldout import HELD_OUT_SEEDS
+
+    while True:
+        seed = int(rng.integers(1 << 30))
+        if seed not in TWIN_LOOKS_SEEDS and seed not in HELD_OUT_SEEDS:
+            return seed
+
+
 def source_samples(count: int, crop_px: int, rng: np.random.Generator) -> list[CropSample]:
     """Lone plants of rosette-like types on soil, radius 6..30 cm, with their leaf centres."""
     out = []
@@ -81,7 +92,7 @@ def source_samples(count: int, crop_px: int, rng: np.random.Generator) -> list[C
         state = GardenState(40, placement, {"p": Disk(c, r)}, {"p": Stage.GROWTH},
                             {"p": 0.4 * r})
         px_per_cm = max(2.0, 2 * crop_px / (2 * CROP_RADII * r))
-        frame = render_overhead(state, GardenAppearance(int(rng.integers(1 << 30))),
+        frame = render_overhead(state, GardenAppearance(lone_plant_looks_seed(rng)),
                                 px_per_cm=px_per_cm, day=int(rng.integers(20, 60)))
         out.extend(_crop_samples(frame, state, crop_px, 0.0))
     return out
