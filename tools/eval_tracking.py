@@ -101,11 +101,14 @@ def model_label_cycle(placement: Placement, params: ParameterSet, days: int, see
 
 
 def held_out_table(args: argparse.Namespace, params: ParameterSet) -> str:
-    """Mean circle IoU over days 20-60 per tracker on each held-out garden; mean and worst."""
+    """Mean circle IoU over days 20-60 per tracker on each held-out garden, per type and on
+    every tenth day (and the last): mean and worst garden."""
     from tools.heldout import held_out_gardens
 
     per_garden: dict[str, dict[str, float]] = {}
     per_type: dict[str, dict[str, list[float]]] = {}
+    per_day: dict[str, dict[int, list[float]]] = {}
+    report_days = sorted({*range(20, args.days + 1, 10), args.days} - set(range(20)))
     gardens = held_out_gardens(args.held_out)
     for g in gardens:
         t0 = time.perf_counter()
@@ -119,6 +122,9 @@ def held_out_table(args: argparse.Namespace, params: ParameterSet) -> str:
                 [x for r in late.values() for x in r])[2]
             for t, r in late.items():
                 per_type.setdefault(name, {}).setdefault(t, []).append(means(r)[2])
+            for day in report_days:  # the garden's mean over its plants that day
+                per_day.setdefault(name, {}).setdefault(day, []).append(
+                    means([r[day - 1] for r in rows.values()])[2])
         print(f"  {g.name}: " + ", ".join(f"{n} {v[g.name]:.3f}" for n, v in per_garden.items())
               + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
     labels = "the segmentation model's labels" if args.model_labels else "true labels"
@@ -130,6 +136,10 @@ def held_out_table(args: argparse.Namespace, params: ParameterSet) -> str:
                           for t, v in per_type[name].items())
         lines.append(f"{name:<8}{np.nanmean(list(gardens.values())):>7.3f}"
                      f"{worst[1]:>8.3f} ({worst[0]})   {types}")
+    lines += ["", "per day: mean / worst garden"]
+    for name, days in per_day.items():
+        lines.append(f"{name:<8}" + ", ".join(f"day {d} {np.nanmean(v):.3f}/{np.nanmin(v):.3f}"
+                                              for d, v in days.items()))
     return "\n".join(lines)
 
 
