@@ -53,6 +53,12 @@ class HeldOutSeedError(ValueError):
     """A training run would render a held-out garden."""
 
 
+def is_reserved(seed: int) -> bool:
+    """Whether no training tool may render with `seed`: a held-out garden's, or the looks of
+    the twin service's gardens (the demo's)."""
+    return seed in HELD_OUT_SEEDS or seed in TWIN_LOOKS_SEEDS
+
+
 def refuse_held_out(tool: str, garden_seeds: Iterable[int]) -> list[int]:
     """The training garden seeds, sorted; HeldOutSeedError naming the clash when any of
     them is a held-out garden's or the looks of the twin service's gardens (the demo's)."""
@@ -62,7 +68,7 @@ def refuse_held_out(tool: str, garden_seeds: Iterable[int]) -> list[int]:
         raise HeldOutSeedError(
             f"{tool}: garden seeds {clash} are held-out gardens (tools/heldout.py,"
             f" {HELD_OUT_SEEDS[0]}-{HELD_OUT_SEEDS[-1]}); choose another --seed")
-    twin = [s for s in seeds if s in TWIN_LOOKS_SEEDS]
+    twin = [s for s in seeds if is_reserved(s)]  # the held-out ones are named above
     if twin:
         raise HeldOutSeedError(
             f"{tool}: garden seeds {twin[:5]}{' ...' if len(twin) > 5 else ''} are the looks"

@@ -67,9 +67,10 @@ def test_the_shipped_models_name_their_training_gardens_and_none_is_held_out(car
 
 def test_the_twin_services_looks_are_refused_for_training():
     from drivers.sim import twin_looks_seed
+    from tools.heldout import is_reserved
 
     demo_looks = twin_looks_seed(1)  # the demo's default cycle
-    assert demo_looks not in segmentation_garden_seeds(20, 1)  # the seed 1 of old
+    assert demo_looks == 7_800_001 and is_reserved(demo_looks) and not is_reserved(1)
     with pytest.raises(HeldOutSeedError, match="looks of the twin service's and the demo's"):
         refuse_held_out("train_segmentation", segmentation_garden_seeds(2, 7800))
     with pytest.raises(ValueError, match=r"cycle must lie in 1\.\.10000"):

@@ -9,12 +9,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sim import PX_PER_CM, TWIN_LOOKS_SEEDS, GardenAppearance, render_overhead
+from drivers.sim import PX_PER_CM, GardenAppearance, render_overhead
 from edge.garden.placement import random_placement
 from edge.garden.sim import GardenSimulator
 from edge.garden.state import Bed, Disk, GardenState, Placement, Plant, Stage
 from edge.garden.types import load_parameter_set, plant_catalog
 from edge.perception.prunepoints import CROP_RADII, PlantCrop, plant_crop
+from tools.heldout import is_reserved
 
 SOURCE_TYPES = ("borage", "kale", "swiss_chard", "green_lettuce", "red_lettuce", "radicchio")
 CAMERA_PX_PER_CM = PX_PER_CM  # the twin camera's, the paper's scale
@@ -70,13 +71,11 @@ def _crop_samples(frame, state: GardenState, crop_px: int, min_radius_cm: float,
 
 
 def lone_plant_looks_seed(rng: np.random.Generator) -> int:
-    """A random appearance seed for a lone plant, never a held-out garden's or the twin
-    service's (those draws are drawn again, so every other draw stays as it was)."""
-    from tools.heldout import HELD_OUT_SEEDS
-
+    """A random appearance seed for a lone plant, never a reserved one (`tools.heldout`
+    `is_reserved`: such a draw is drawn again, so every other draw stays as it was)."""
     while True:
         seed = int(rng.integers(1 << 30))
-        if seed not in TWIN_LOOKS_SEEDS and seed not in HELD_OUT_SEEDS:
+        if not is_reserved(seed):
             return seed
 
 
