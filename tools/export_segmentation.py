@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -66,21 +65,15 @@ def main() -> int:
     card_path = args.model.with_suffix(".json")
     card = json.loads(card_path.read_text())
     if card["onnx"].get("output_layout") == SOFTMAX:
-        with tempfile.TemporaryDirectory() as tmp:
-            stripped = Path(tmp) / args.model.name
-            strip_final_softmax(args.model, stripped, LOGITS_NAME)
-            args.model.write_bytes(stripped.read_bytes())
+        strip_final_softmax(args.model, args.model, LOGITS_NAME)  # read whole, then written
         card["onnx"].update(output=LOGITS_NAME, output_layout=LOGITS)
         card["export"] = ("tools/export_segmentation.py: the final softmax removed from the"
                           " exported graph (weights unchanged); the app applies it")
         write_card(card_path, card)
         print(f"{args.model}: the graph now gives logits")
     if card["onnx"].get("side_multiple_px", 1) == 1:
-        with tempfile.TemporaryDirectory() as tmp:
-            fixed = Path(tmp) / args.model.name
-            multiple = constant_upsampling(args.model, fixed, card["tile_px"])
-            if multiple > 1:
-                args.model.write_bytes(fixed.read_bytes())
+        # rewritten in place (the graph is read whole first); the same outputs on tiles
+        multiple = constant_upsampling(args.model, args.model, card["tile_px"])
         if multiple > 1:
             card["onnx"]["side_multiple_px"] = multiple
             card["export"] = "; ".join(filter(None, [

@@ -58,6 +58,13 @@ def parse_days(text: str) -> list[int]:
     return list(range(start, stop + 1, step))
 
 
+def card_lineage(training: dict) -> tuple[list[int], list[str]]:
+    """What the weights of a model card's `training` section learnt from: the garden seeds
+    of all its stages, its own included, and their commands."""
+    return ([*training.get("lineage_garden_seeds", []), *training.get("garden_seeds", [])],
+            list(training.get("history", [])))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--encoder", choices=sorted(ENCODERS), default="lite")
@@ -157,9 +164,7 @@ def main() -> int:
         std = np.asarray(init_card.normalisation.std, np.float32)
         frozen_bn = True
         trained = (init_card.model_extra or {}).get("training", {})
-        lineage_seeds = [*trained.get("lineage_garden_seeds", []),
-                         *trained.get("garden_seeds", [])]
-        history = list(trained.get("history", []))
+        lineage_seeds, history = card_lineage(trained)
         init_note = (f"fine-tuned from {args.init_from.name}"
                      f" ({trained.get('init') or 'trained by this tool'};"
                      f" {trained.get('iterations')} iterations at the last stage)")
@@ -197,9 +202,8 @@ def main() -> int:
             ap.error(f"--lineage-from: {e}")
         if "garden_seeds" not in ancestors:
             ap.error(f"--lineage-from {args.lineage_from}: the card names no training gardens")
-        lineage_seeds = [*ancestors.get("lineage_garden_seeds", []), *ancestors["garden_seeds"],
-                         *lineage_seeds]
-        history = [*ancestors.get("history", []), *history]
+        earlier_seeds, earlier_history = card_lineage(ancestors)
+        lineage_seeds, history = [*earlier_seeds, *lineage_seeds], [*earlier_history, *history]
     if args.resume and ckpt_path.exists():
         checkpoint = resume(ckpt_path, net, opt, sched, rng)
         start, frozen_bn = checkpoint["iteration"], bool(checkpoint.get("frozen_bn", False))
