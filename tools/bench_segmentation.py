@@ -51,12 +51,16 @@ def test_image() -> np.ndarray:
 ONNX_VARIANTS = ("fp32", "int8", "fp32-flip-tta")
 
 
+def onnx_path(variant: str) -> Path:
+    """The shipped ONNX file a variant runs."""
+    return ROOT / "models" / ("segmentation_int8.onnx" if variant == "int8"
+                              else "segmentation.onnx")
+
+
 def onnx_model(variant: str):
     from edge.perception.segmentation import SegmentationModel
 
-    path = ROOT / "models" / ("segmentation_int8.onnx" if variant == "int8"
-                              else "segmentation.onnx")
-    return SegmentationModel.load(path, flip_tta=variant == "fp32-flip-tta")
+    return SegmentationModel.load(onnx_path(variant), flip_tta=variant == "fp32-flip-tta")
 
 
 class _TimedSession:
@@ -96,20 +100,23 @@ def interleaved(repeats: int) -> tuple[dict[str, list[float]], dict[str, list[fl
 def op_profile(repeats: int) -> dict[str, dict[str, float]]:
     """Milliseconds per batch of four tiles that onnxruntime spends in each operator type
     (its optimised graph), for the fp32 and the int8 network."""
-    import os
+    import tempfile
 
     import onnxruntime as ort
 
+    from edge.perception.model_card import SegmentationCard, load_card
+
     out: dict[str, dict[str, float]] = {}
     for variant in ("fp32", "int8"):
-        model = onnx_model(variant)
-        tile = model.card.tile_px
+        path = onnx_path(variant)
+        card = load_card(path.with_suffix(".json"), SegmentationCard)
+        tile = card.tile_px
         batch = np.random.default_rng(0).standard_normal((4, 3, tile, tile)).astype(np.float32)
         opts = ort.SessionOptions()
         opts.enable_profiling, opts.log_severity_level = True, 3
-        opts.profile_file_prefix = str(Path(os.environ.get("TMPDIR", "/tmp")) / "bench_seg")
-        session = ort.InferenceSession(str(model.path), opts, providers=["CPUExecutionProvider"])
-        feeds = {model.card.onnx.input: batch}
+        opts.profile_file_prefix = str(Path(tempfile.gettempdir()) / "bench_seg")
+        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        feeds = {card.onnx.input: batch}
         for _ in range(repeats + 2):
             session.run(None, feeds)
         profile = Path(session.end_profiling())

@@ -45,9 +45,14 @@ def overlap_px(pred: np.ndarray, truth: np.ndarray, n_classes: int
             if union[c] > 0}
 
 
+def ious(counts: dict[int, tuple[int, int, int]]) -> dict[int, float]:
+    """IoU of each label of `overlap_px`'s counts."""
+    return {c: tp / union for c, (tp, union, _) in counts.items()}
+
+
 def iou_per_class(pred: np.ndarray, truth: np.ndarray, n_classes: int) -> dict[int, float]:
     """IoU of each label present in either map."""
-    return {c: tp / union for c, (tp, union, _) in overlap_px(pred, truth, n_classes).items()}
+    return ious(overlap_px(pred, truth, n_classes))
 
 
 def evaluate(model: SegmentationModel, days: list[int], garden: HeldOutGarden,
@@ -72,15 +77,15 @@ def evaluate(model: SegmentationModel, days: list[int], garden: HeldOutGarden,
                 h, w = seg.labels.shape
                 truth = cv2.resize(frame.labels, (w, h), interpolation=cv2.INTER_NEAREST)
                 counts = overlap_px(seg.labels, truth, n)
-                ious = {c: tp / union for c, (tp, union, _) in counts.items()}
+                per_class = ious(counts)
                 in_truth = {c for c, (_, _, px) in counts.items() if px > 0}
-                row[name] = {"mean_iou": float(np.mean(list(ious.values()))),
+                row[name] = {"mean_iou": float(np.mean(list(per_class.values()))),
                              # the other convention: a class absent from the truth is not
                              # scored, even where the model predicted it
                              "mean_iou_truth_classes": float(np.mean(
-                                 [v for c, v in ious.items() if c in in_truth])),
+                                 [v for c, v in per_class.items() if c in in_truth])),
                              "per_class": {model.card.classes[c]: round(v, 4)
-                                           for c, v in ious.items()},
+                                           for c, v in per_class.items()},
                              # (intersection, union, truth) px, for the other conventions
                              "per_class_px": {model.card.classes[c]: list(v)
                                               for c, v in counts.items()}}

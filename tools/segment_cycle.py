@@ -37,10 +37,9 @@ def segmented_days(placement: Placement, params: ParameterSet, days: int, seed: 
                    model: SegmentationModel, *, prior: bool = True,
                    looks_seed: int | None = None) -> Iterator[tuple[GardenState, np.ndarray]]:
     """Each day 1..`days` of the garden (simulator and, unless `looks_seed` is given, looks
-    seeded by `seed`): its true
-    state and the model's label map (model scale) of the twin camera's image at PX_PER_CM,
-    segmented as on the Pi, with the location prior of the previous day's true disks when
-    `prior`."""
+    seeded by `seed`): its true state and the model's label map (model scale) of the twin
+    camera's image at PX_PER_CM, segmented as on the Pi, with the location prior of the
+    previous day's true disks when `prior`."""
     sim = GardenSimulator(placement, params, seed)
     appearance = GardenAppearance(seed if looks_seed is None else looks_seed)
     for _ in range(days):
