@@ -73,6 +73,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--seed", type=int, default=1, help="the garden's seed (cycle number)")
     demo.add_argument("--tracker", choices=("bfs", "kmeans", "mixed"), default="kmeans",
                       help="bounding-disk tracker of the pipeline (default kmeans)")
+    demo.add_argument("--cuts-per-plant", choices=("one", "per-window"), default="one",
+                      help="a plant named in several sector windows on a prune day: cut once"
+                           " (default) or once per window")
     demo.add_argument("--reach-cm", type=float,
                       help="how far from its tip the tool takes leaves in the world "
                            "(default: rotary 4, shears 2)")
@@ -211,7 +214,8 @@ def _demo(args: argparse.Namespace) -> int:
                           prune_every_days=args.prune_every, servo=not args.no_servo,
                           seed=args.seed, tracker=args.tracker, reach_cm=args.reach_cm,
                           take_probability=args.take_probability,
-                          recovery_days=args.recovery_days)
+                          recovery_days=args.recovery_days,
+                          cuts_per_plant=args.cuts_per_plant)
     t0 = time.perf_counter()
 
     def progress(runs: list) -> None:

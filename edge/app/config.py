@@ -58,6 +58,9 @@ class GardenConfig(_Model):
     half: str = Field("left", description="bed half (a key of tools.halves)")
     tool: Literal["rotary", "shears"] = "rotary"
     policy: Literal["none", "analytic", "search"] = "analytic"
+    cuts_per_plant: Literal["one", "per-window"] = Field(
+        "one", description="a plant the policy names in several sector windows on a prune "
+        "day: cut once, or once per window at separate points (AlphaGardenSim's compounding)")
     parameters: str = Field("calibrated", description="simulator parameter set name or path")
 
     @field_validator("id")

@@ -54,6 +54,7 @@ class DemoOptions:
     twin_px_per_cm: float = 5.8
     seed: int = 1
     tracker: str = "kmeans"
+    cuts_per_plant: str = "one"  # garden.cuts_per_plant of the pruned half
     # the chosen tool's cut in the world (None: TwinConfig's defaults)
     reach_cm: float | None = None
     take_probability: float | None = None
@@ -67,6 +68,9 @@ class DemoOptions:
                             " <= 120")
         if self.segmentation not in ("onnx", "twin-truth"):
             raise UserError("segmentation must be onnx or twin-truth")
+        if self.cuts_per_plant not in ("one", "per-window"):
+            raise UserError(f"--cuts-per-plant must be one or per-window,"
+                            f" got {self.cuts_per_plant!r}")
         if self.tracker not in ("bfs", "kmeans", "mixed"):
             raise UserError(f"--tracker must be bfs, kmeans or mixed, got {self.tracker!r}")
 
@@ -106,6 +110,7 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
                    "cycle_days": max(options.days, options.first_prune_day + 1),
                    "timezone": "UTC", "placement": "paper-20",
                    "half": half, "tool": options.tool, "policy": policy,
+                   "cuts_per_plant": options.cuts_per_plant,
                    "parameters": "calibrated"},
         "schedule": {"capture_every_min": 1440, "prune_first_day": options.first_prune_day,
                      "prune_every_days": options.prune_every_days,

@@ -96,17 +96,18 @@ class PruneSession:
                     "planning", functools.partial(
                         plan_session, state, garden.config.garden.policy, garden.params, day,
                         history=history, sensing=self.sensing.sensing, model=self.prune_model,
-                        cut=cut_effect(tool)))
+                        cut=cut_effect(tool),
+                        cuts_per_window=garden.config.garden.cuts_per_plant == "per-window"))
             stamp = manual_stamp(garden.clock.now()) if manual else None
             name = f"{action}@{stamp}" if stamp else action
             for cut in planned:
                 await journal.run(journal.journal.plan,
-                                  action_key(garden.cycle, day, cut.plant, name), garden.cycle,
+                                  action_key(garden.cycle, day, cut.key_plant, name), garden.cycle,
                                   day, cut.plant, name, {**cut.to_dict(), "tool": tool})
             report.event("prunes planned", day=day, plants=[c.plant for c in planned])
-            keys = [action_key(garden.cycle, day, c.plant, name) for c in planned]
+            keys = [action_key(garden.cycle, day, c.key_plant, name) for c in planned]
         else:
-            keys = [action_key(garden.cycle, day, c.plant, action) for c in planned]
+            keys = [action_key(garden.cycle, day, c.key_plant, action) for c in planned]
         garden.machine.to(AppState.PRUNING, f"pruning {len(planned)} plants on day {day}")
         done, failed, skipped, not_cut = [], [], [], []
         for cut, key in zip(planned, keys, strict=True):

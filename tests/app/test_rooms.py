@@ -289,6 +289,27 @@ async def test_a_prune_session_goes_on_with_its_planned_cuts_and_skips_done_ones
     assert "pruned" in garden.types()
 
 
+async def test_a_prune_session_makes_each_of_a_plants_cuts_under_its_own_key(
+    garden: Garden,
+) -> None:
+    """A plant the policy named twice has two planned cuts: both are made, and a resumed
+    session finds each by its own key (the second's plant part is `kale_1#2`)."""
+    cuts = [PlannedPrune("kale_1", (30.0, 30.0), 20.0, point, 0.15, "planned", n)
+            for n, point in enumerate(((38.0, 30.0), (30.0, 40.0)), 1)]
+    assert [c.key_plant for c in cuts] == ["kale_1", "kale_1#2"]
+    for cut in cuts:
+        assert PlannedPrune.from_dict(cut.to_dict()) == cut
+        garden.journal.plan(action_key(1, 31, cut.key_plant, "prune"), 1, 31, cut.plant,
+                            "prune", {**cut.to_dict(), "tool": "rotary"})
+    sensing = SensingJob(garden, FakeCamera(None), None)  # type: ignore[arg-type]
+    result = await PruneSession(garden, sensing, OperatorDesk(garden)).run(31)
+    assert result["pruned"] == ["kale_1", "kale_1"] and result["skipped"] == []
+    assert [c[1] for c in garden.machinery.cuts] == [(38.0, 30.0), (30.0, 40.0)]
+    assert garden.journal.is_done(action_key(1, 31, "kale_1#2", "prune"))
+    again = await PruneSession(garden, sensing, OperatorDesk(garden)).run(31)
+    assert again["skipped"] == ["kale_1", "kale_1"] and len(garden.machinery.cuts) == 2
+
+
 async def test_a_prune_session_paused_while_sensing_waits_before_its_first_cut(
     garden: Garden,
 ) -> None:
