@@ -27,9 +27,13 @@ def main() -> int:
     ap.add_argument("--tool", choices=("rotary", "shears"), default="rotary")
     ap.add_argument("--out", type=Path, default=Path("out/bench_demo"))
     ap.add_argument("--tracker", choices=("bfs", "kmeans", "mixed"), default="kmeans")
+    ap.add_argument("--seed", type=int, default=DemoOptions.seed,
+                    help="the garden's seed (cycle number), as `polyprune demo --seed`")
+    ap.add_argument("--cuts-per-plant", choices=("one", "per-window"), default="one")
     args = ap.parse_args()
     options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool, out=args.out,
-                          tracker=args.tracker)
+                          tracker=args.tracker, seed=args.seed,
+                          cuts_per_plant=args.cuts_per_plant)
     t0 = time.perf_counter()
     run = asyncio.run(run_demo(options))
     ran_s = time.perf_counter() - t0
@@ -37,8 +41,9 @@ def main() -> int:
     total_s = time.perf_counter() - t0
     days = args.days - args.start_day + 1
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"{days} days, both halves, tool {args.tool}: {ran_s:.1f} s run + "
-          f"{total_s - ran_s:.1f} s report = {total_s:.1f} s ({ran_s / days:.2f} s per day);"
+    print(f"{days} days of garden seed {args.seed}, both halves, tool {args.tool}:"
+          f" {ran_s:.1f} s run + {total_s - ran_s:.1f} s report = {total_s:.1f} s"
+          f" ({ran_s / days:.2f} s per day);"
           f" peak RSS {peak_mib:.0f} MiB")
     print(f"{'':<22}{'diversity':>10}{'coverage':>10}")
     for half in run.halves:

@@ -197,3 +197,18 @@ def test_the_demo_garden_scan_reports_each_seed_against_1l(capsys):
         assert 0 < float(row[1]) <= 1 and 0 < float(row[2]) <= 1
         assert row[3] in TABLE_II_1L and row[5] in ("yes", "no")
     assert out[-1].startswith(tuple(f"{k} of 2 seeds within 1L's tolerances" for k in "012"))
+
+
+def test_the_demo_garden_scan_grows_each_seed_pruned_too(capsys):
+    from tools.scan_demo_gardens import main
+
+    assert main(["--seeds", "1", "--pruned"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    row = out[1].split()
+    assert row[0] == "1" and len(row) == 10
+    unpruned, pruned, prunes = float(row[1]), float(row[6]), int(row[8])
+    assert 0 < float(row[7]) <= 1 and prunes > 0
+    assert pruned > unpruned  # the 1R protocol evens the garden
+    assert row[9] in ("yes", "no")
+    assert out[-1].endswith((": none", ": 1"))
+    assert "seeds with both halves where issue 18 asks of the demo" in out[-1]
