@@ -30,10 +30,13 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=DemoOptions.seed,
                     help="the garden's seed (cycle number), as `polyprune demo --seed`")
     ap.add_argument("--cuts-per-plant", choices=("one", "per-window"), default="one")
+    ap.add_argument("--over-representation", choices=("canopy", "normalised"),
+                    default="canopy")
     args = ap.parse_args()
     options = DemoOptions(days=args.days, start_day=args.start_day, tool=args.tool, out=args.out,
                           tracker=args.tracker, seed=args.seed,
-                          cuts_per_plant=args.cuts_per_plant)
+                          cuts_per_plant=args.cuts_per_plant,
+                          over_representation=args.over_representation)
     t0 = time.perf_counter()
     run = asyncio.run(run_demo(options))
     ran_s = time.perf_counter() - t0

@@ -41,7 +41,7 @@ from edge.garden.calibration import (
 )
 from edge.garden.cuts import cut_effect, rotary_cut_effect
 from edge.garden.cycle import Shares
-from edge.garden.policy import make_policy
+from edge.garden.policy import SHARE_BASES, ShareBasis, make_policy
 from edge.garden.types import DATA, ParameterSet, load_parameter_set, parameter_set_json
 
 MEASURES: dict[str, Measure | None] = {"image": label_map_metrics, "disks": None}
@@ -50,14 +50,16 @@ SHARES: dict[str, Shares | None] = {"image": label_map_shares, "disks": None}
 
 
 def validate(params: ParameterSet, scenarios: int, seed: int, measure: Measure | None = None,
-             shares: Shares | None = None) -> tuple[str, dict[str, CycleSummary]]:
+             shares: Shares | None = None, share_basis: ShareBasis = "canopy"
+             ) -> tuple[str, dict[str, CycleSummary]]:
     """The side-by-side table on held-out cycles: no pruning, and the set's analytic policy with
     the rotary pruner's cut (the 1R protocol) and with AlphaGardenSim's ideal cut; and the
     summaries by name. Final gardens measured by `measure` (None: disks); the policy judges
-    over-representation on `shares` (None: the disks'), as the service on its image."""
+    over-representation on `shares` (None: the disks'), as the service on its image, taken as
+    shares of `share_basis` (`edge.garden.policy`)."""
     held_out = protocol_scenarios(scenarios, seed=seed)
     none = evaluate(params, held_out, measure=measure)
-    analytic = make_policy("analytic", params)
+    analytic = make_policy("analytic", params, share_basis=share_basis)
     pruned = {f"analytic {c}": evaluate(params, held_out, analytic, cut=cut_effect(c),
                                         measure=measure, shares=shares)
               for c in ("rotary", "ideal")}
@@ -142,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--validation-scenarios", type=int, default=6)
     ap.add_argument("--validation-seed", type=int, default=1000,
                     help="first seed of the held-out cycles (the fit's are --seed onwards)")
+    ap.add_argument("--over-representation", choices=SHARE_BASES, default="canopy",
+                    help="validation: the analytic policy's 17 %% test on raw canopy shares"
+                         " (AlphaGardenSim's) or on the size-normalised v_i")
     ap.add_argument("--recovery-sweep", type=day_list, metavar="DAYS",
                     help="also run the rotary protocol with these healing days of a plant that"
                          " lost a leaf (e.g. 0,5,10,15)")
@@ -232,13 +237,14 @@ def main(argv: list[str] | None = None) -> int:
           f" ({args.validation_scenarios} cycles each):")
     shares = SHARES[args.measure]
     table, summaries = validate(params, args.validation_scenarios, args.validation_seed, measure,
-                                shares)
+                                shares, args.over_representation)
     print(table)
     if not args.validate_only or args.record:
         # the held-out figures go into the fit's provenance
         record = {"cycles": args.validation_scenarios, "first_seed": args.validation_seed,
                   "measure": args.measure,
                   "policy_judges": "label map" if shares is not None else "disks",
+                  "over_representation": args.over_representation,
                   **{k: summary_doc(v) for k, v in summaries.items()}}
         params = params.replace(fit={**(params.fit or {}), "validation_held_out": record})
         args.out.write_text(parameter_set_json(params))

@@ -76,6 +76,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--cuts-per-plant", choices=("one", "per-window"), default="one",
                       help="a plant named in several sector windows on a prune day: cut once"
                            " (default) or once per window")
+    demo.add_argument("--over-representation", choices=("canopy", "normalised"),
+                      default="canopy",
+                      help="the policy's 17 %% test on raw canopy shares (default) or on the"
+                           " size-normalised v_i")
     demo.add_argument("--reach-cm", type=float,
                       help="how far from its tip the tool takes leaves in the world "
                            "(default: rotary 4, shears 2)")
@@ -215,7 +219,8 @@ def _demo(args: argparse.Namespace) -> int:
                           seed=args.seed, tracker=args.tracker, reach_cm=args.reach_cm,
                           take_probability=args.take_probability,
                           recovery_days=args.recovery_days,
-                          cuts_per_plant=args.cuts_per_plant)
+                          cuts_per_plant=args.cuts_per_plant,
+                          over_representation=args.over_representation)
     t0 = time.perf_counter()
 
     def progress(runs: list) -> None:

@@ -61,6 +61,10 @@ class GardenConfig(_Model):
     cuts_per_plant: Literal["one", "per-window"] = Field(
         "one", description="a plant the policy names in several sector windows on a prune "
         "day: cut once, or once per window at separate points (AlphaGardenSim's compounding)")
+    over_representation: Literal["canopy", "normalised"] = Field(
+        "canopy", description="what the analytic policy's 17 % test takes a type's share of: "
+        "the canopy's cells (AlphaGardenSim) or the size-normalised coverage v_i (the paper's "
+        "diversity)")
     parameters: str = Field("calibrated", description="simulator parameter set name or path")
 
     @field_validator("id")

@@ -55,6 +55,7 @@ class DemoOptions:
     seed: int = 1
     tracker: str = "kmeans"
     cuts_per_plant: str = "one"  # garden.cuts_per_plant of the pruned half
+    over_representation: str = "canopy"  # garden.over_representation of the pruned half
     # the chosen tool's cut in the world (None: TwinConfig's defaults)
     reach_cm: float | None = None
     take_probability: float | None = None
@@ -71,6 +72,9 @@ class DemoOptions:
         if self.cuts_per_plant not in ("one", "per-window"):
             raise UserError(f"--cuts-per-plant must be one or per-window,"
                             f" got {self.cuts_per_plant!r}")
+        if self.over_representation not in ("canopy", "normalised"):
+            raise UserError(f"--over-representation must be canopy or normalised,"
+                            f" got {self.over_representation!r}")
         if self.tracker not in ("bfs", "kmeans", "mixed"):
             raise UserError(f"--tracker must be bfs, kmeans or mixed, got {self.tracker!r}")
 
@@ -111,6 +115,7 @@ def half_config(options: DemoOptions, name: str, half: str, policy: str) -> AppC
                    "timezone": "UTC", "placement": "paper-20",
                    "half": half, "tool": options.tool, "policy": policy,
                    "cuts_per_plant": options.cuts_per_plant,
+                   "over_representation": options.over_representation,
                    "parameters": "calibrated"},
         "schedule": {"capture_every_min": 1440, "prune_first_day": options.first_prune_day,
                      "prune_every_days": options.prune_every_days,

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.garden.cuts import MIN_RADIUS_CM, CutEffect, prune_point
-from edge.garden.policy import PruneDecision, canopy_shares, make_policy
+from edge.garden.policy import PruneDecision, ShareBasis, canopy_shares, make_policy
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
 from edge.perception.prunepoints import (
@@ -94,12 +94,13 @@ def plan_session(state: GardenState, policy_name: str, params: ParameterSet,
                  sensing: Sensing | None = None,
                  model: PrunePointModel | None = None,
                  cut: CutEffect | None = None,
-                 cuts_per_window: bool = False) -> list[PlannedPrune]:
-    """The session's cuts: the policy's decisions with a point each, a plant named several
-    times cut once or, with `cuts_per_window`, once per naming (heavy: the `search` policy
-    runs the simulator with the tool's `cut` effect, the heatmap model runs ONNX; call it
-    in the worker)."""
-    policy = make_policy(policy_name, params, cut)
+                 cuts_per_window: bool = False,
+                 share_basis: ShareBasis = "canopy") -> list[PlannedPrune]:
+    """The session's cuts: the policy's decisions (over-representation judged on
+    `share_basis`) with a point each, a plant named several times cut once or, with
+    `cuts_per_window`, once per naming (heavy: the `search` policy runs the simulator with
+    the tool's `cut` effect, the heatmap model runs ONNX; call it in the worker)."""
+    policy = make_policy(policy_name, params, cut, share_basis=share_basis)
     shares = None
     if sensing is not None and sensing.day == state.day:
         shares = image_shares(sensing.labels, state)

@@ -9,7 +9,7 @@ from pathlib import Path
 from edge.errors import UserError
 from edge.garden.cuts import CUT_EFFECTS, cut_effect
 from edge.garden.cycle import CycleResult, run_cycle
-from edge.garden.policy import POLICIES, PruningSchedule, make_policy
+from edge.garden.policy import POLICIES, SHARE_BASES, PruningSchedule, make_policy
 from edge.garden.report import plot_cycles, results_json, table_ii, write_daily_csv
 from edge.garden.state import PLACEMENTS, load_placement
 from edge.garden.types import PARAMETER_SETS, load_parameter_set
@@ -33,6 +33,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="what a cut does beyond the prune rate:"
                         " ideal is AlphaGardenSim's, rotary also stops the plant's growth"
                         " for 10 days (default ideal)")
+    p.add_argument("--over-representation", default="canopy", choices=SHARE_BASES,
+                   help="what the analytic policy's 17 %% test takes a type's share of:"
+                        " canopy cells (AlphaGardenSim's, default) or the size-normalised"
+                        " coverage v_i the diversity is measured on")
     p.add_argument("--first-prune-day", type=int, default=None,
                    help="first prune day (default: 30; 21 with the research set)")
     p.add_argument("--prune-every", type=int, default=None,
@@ -61,7 +65,8 @@ def run_sim(args: argparse.Namespace) -> int:
     placement = load_placement(args.placement)
     params = load_parameter_set(args.params)
     cut = cut_effect(args.cut)
-    policies = [make_policy(n, params, cut) for n in names]
+    policies = [make_policy(n, params, cut, share_basis=args.over_representation)
+                for n in names]
     default = PruningSchedule.for_params(params, args.days)
     first = default.first_day if args.first_prune_day is None else args.first_prune_day
     every = default.every_days if args.prune_every is None else args.prune_every

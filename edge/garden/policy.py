@@ -6,12 +6,18 @@ a few random points) whose 5 x 5 cm window is mostly owned by such a type the ta
 there is pruned by the prune rate. `search` runs the analytic selection at several prune
 rates on a copy of the garden and keeps the rate that maximises a weighted sum of diversity
 and coverage a few days later.
+
+A type's share of the canopy is its raw share of the canopy's cells by default, as
+AlphaGardenSim's policy takes it (`share_basis = "canopy"`); with `"normalised"` it is the
+share of the paper's size-normalised coverage v_i = c_i (R / R_i)^2, the quantity whose
+evenness the diversity measures, so a big type is not cut for the size it is meant to have.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -63,15 +69,31 @@ class PruneDecision:
     reason: str
 
 
+ShareBasis = Literal["canopy", "normalised"]
+SHARE_BASES: tuple[ShareBasis, ...] = ("canopy", "normalised")
+
+
 @dataclass(frozen=True)
 class AnalyticConfig:
-    """Parameters of the analytic policy (AlphaGardenSim's values by default)."""
+    """Parameters of the analytic policy (AlphaGardenSim's values by default); `share_basis`:
+    what a type's share of the canopy is measured as (module docstring)."""
 
     share_threshold: float = 0.17
     prune_rate: float = 0.15
     window_cm: int = 5
     window_min_cells: int = 20
     sectors_per_plant: float = 1.1
+    share_basis: ShareBasis = "canopy"
+
+    def __post_init__(self) -> None:
+        if self.share_basis not in SHARE_BASES:
+            raise UserError(f"unknown share basis {self.share_basis!r}"
+                            f" (choose from {', '.join(SHARE_BASES)})")
+
+    @property
+    def share_name(self) -> str:
+        """What the shares are of, for reasons."""
+        return "the canopy" if self.share_basis == "canopy" else "the size-normalised canopy"
 
 
 @dataclass
@@ -152,17 +174,31 @@ def canopy_shares(labels: np.ndarray, type_names: Sequence[str]) -> dict[str, fl
     return {t: c / canopy for t, c in per_type.items()} if canopy > 0 else {}
 
 
+def size_normalised_shares(shares: Mapping[str, float]) -> dict[str, float]:
+    """Canopy shares turned into shares of the paper's v_i = c_i (R / R_i)^2 (R_i each type's
+    r_max, R their mean over the types given); empty when they sum to 0."""
+    catalog = plant_catalog()
+    r_max = {t: catalog.get(t).r_max_cm for t in shares}
+    mean_r = float(np.mean(list(r_max.values()))) if r_max else 0.0
+    v = {t: s * (mean_r / r_max[t]) ** 2 for t, s in shares.items()}
+    total = sum(v.values())
+    return {t: x / total for t, x in v.items()} if total > 0 else {}
+
+
 def over_represented(state: GardenState, owner: np.ndarray, threshold: float,
-                     shares: Mapping[str, float] | None = None
+                     shares: Mapping[str, float] | None = None,
+                     basis: ShareBasis = "canopy"
                      ) -> tuple[np.ndarray, dict[str, float], set[str]]:
     """For the canopy `owner` (plant index + 1 per cell, 0 soil): the type label of each
-    cell, each type's share of the canopy, and the types whose share is over `threshold`
-    (none without a canopy). The shares are the canopy's own, or `shares` when given (as
-    measured elsewhere: the overhead image)."""
+    cell, each type's share on `basis`, and the types whose share is over `threshold`
+    (none without a canopy). The canopy shares are the canopy's own, or `shares` when given
+    (as measured elsewhere: the overhead image)."""
     labels = np.array([0] + [plant_catalog().label_id(p.type) for p in state.plants],
                       np.uint8)[owner]
     found = dict(shares) if shares is not None else canopy_shares(
         labels, state.placement.type_names)
+    if basis == "normalised":
+        found = size_normalised_shares(found)
     return labels, found, {t for t, s in found.items() if s > threshold}
 
 
@@ -173,7 +209,8 @@ def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
     window (over-represented by `shares` when given, else by the disks' canopy)."""
     owner = owner_map(state)
     plants = state.plants
-    _, shares, over = over_represented(state, owner, config.share_threshold, shares)
+    _, shares, over = over_represented(state, owner, config.share_threshold, shares,
+                                       config.share_basis)
     if not over:
         return []
     rows, cols = owner.shape
@@ -193,7 +230,7 @@ def select_prunes(state: GardenState, rate: float, config: AnalyticConfig,
             if plant.type in over and owned > config.window_min_cells and plant.id not in chosen:
                 chosen[plant.id] = PruneDecision(
                     plant.id, rate,
-                    f"{plant.type} holds {shares[plant.type]:.0%} of the canopy"
+                    f"{plant.type} holds {shares[plant.type]:.0%} of {config.share_name}"
                     f" (over {config.share_threshold:.0%}); owns {owned} of"
                     f" {config.window_cm * config.window_cm} cells at ({x:.0f}, {y:.0f}) cm",
                 )
@@ -221,7 +258,8 @@ class AlphaGardenAnalyticPolicy(Policy):
         # the simulator's own canopy when there is one (seeds cover their cell there)
         owner = sim.last_owner if sim is not None else owner_map(state)
         plants = state.plants
-        labels, _, over = over_represented(state, owner, self.config.share_threshold, shares)
+        labels, _, over = over_represented(state, owner, self.config.share_threshold, shares,
+                                           self.config.share_basis)
         if not over:
             return []
         rows, cols = owner.shape
@@ -244,8 +282,9 @@ class AlphaGardenAnalyticPolicy(Policy):
                 plant = plants[int(idx) - 1]
                 decisions.append(PruneDecision(
                     plant.id, self.config.prune_rate,
-                    f"{', '.join(sorted(hit))} over {self.config.share_threshold:.0%} of the "
-                    f"canopy and owning the window at ({x:.0f}, {y:.0f}) cm: {plant.id} is "
+                    f"{', '.join(sorted(hit))} over {self.config.share_threshold:.0%} of "
+                    f"{self.config.share_name} and owning the window at ({x:.0f}, {y:.0f})"
+                    f" cm: {plant.id} is "
                     "the tallest in one of its cells"))
         return decisions
 
@@ -254,14 +293,16 @@ POLICIES = ("none", "analytic", "search")
 
 
 def make_policy(name: str, params: ParameterSet | None = None,
-                cut: CutEffect | None = None) -> Policy:
-    """A policy by name; `search` looks ahead with `params` and the tool's `cut` effect."""
+                cut: CutEffect | None = None, *, share_basis: ShareBasis = "canopy") -> Policy:
+    """A policy by name; `search` looks ahead with `params` and the tool's `cut` effect; the
+    analytic selections judge shares on `share_basis`."""
+    config = AnalyticConfig(share_basis=share_basis)
     if name == "none":
         return Policy()
     if name == "analytic":
         if params is not None and params.mechanics == "alphagarden":
-            return AlphaGardenAnalyticPolicy()
-        return AnalyticPolicy()
+            return AlphaGardenAnalyticPolicy(config=config)
+        return AnalyticPolicy(config=config)
     if name == "search":
-        return SearchPolicy(params=params, cut=cut or CUT_EFFECTS["ideal"])
+        return SearchPolicy(params=params, cut=cut or CUT_EFFECTS["ideal"], config=config)
     raise UserError(f"unknown policy {name!r} (choose from {', '.join(POLICIES)})")

@@ -97,7 +97,7 @@ def test_a_journal_plan_without_a_cut_index_is_the_plants_first_cut():
     assert PlannedPrune.from_dict(doc) == cut and cut.key_plant == "kale_1"
 
 
-def test_the_configuration_names_how_often_a_plant_is_cut():
+def test_the_configuration_names_how_often_a_plant_is_cut_and_on_what_shares():
     import datetime as dt
 
     import pytest
@@ -111,3 +111,6 @@ def test_the_configuration_names_how_often_a_plant_is_cut():
         == "per-window"
     with pytest.raises(ValidationError, match="cuts_per_plant"):
         GardenConfig(cycle_start=day0, cuts_per_plant="twice")
+    assert GardenConfig(cycle_start=day0).over_representation == "canopy"
+    with pytest.raises(ValidationError, match="over_representation"):
+        GardenConfig(cycle_start=day0, over_representation="cells")

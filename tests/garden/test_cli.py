@@ -40,12 +40,24 @@ def test_the_cut_effect_is_chosen_and_named(capsys):
     assert "shears cut" in capsys.readouterr().out
 
 
+def test_the_over_representation_basis_is_chosen_and_named(capsys):
+    args = ["sim", "--days", "45", "--policy", "analytic", "--json"]
+    reasons = {}
+    for basis in ("canopy", "normalised"):
+        assert main([*args, "--over-representation", basis]) == 0
+        prunes = json.loads(capsys.readouterr().out)["analytic"]["prunes"]
+        reasons[basis] = {p["reason"] for p in prunes}
+    assert reasons["canopy"] and not any("size-normalised" in r for r in reasons["canopy"])
+    assert all("of the size-normalised canopy" in r for r in reasons["normalised"])
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
         (["--cut", "blade"], "argument --cut: invalid choice: 'blade' (choose from 'ideal',"),
         (["--placement", "missing.json"], "cannot read placement file missing.json"),
         (["--policy", "magic"], "unknown policy 'magic'"),
+        (["--over-representation", "cells"], "argument --over-representation: invalid choice"),
         (["--days", "-3"], "--days must be a positive number of days"),
         (["--params", "nonsense"], "unknown parameter set 'nonsense'"),
     ],

@@ -143,3 +143,41 @@ def test_a_cycle_judges_over_representation_on_the_shares_it_is_given():
     empty = run_cycle(placement, params, policy, seed=1, days=50, schedule=schedule,
                       shares=lambda state, seed: {})
     assert empty.prunes == []
+
+
+def test_the_share_basis_decides_whether_a_big_type_is_over_represented():
+    """Kale holds 30 % of the canopy's cells, but its r_max (37 cm) is the biggest: of the
+    size-normalised coverage v_i that the diversity measures it holds 5 %, so the
+    normalised test leaves it and cuts sorrel, whose 35 % of the cells are 75 % of v."""
+    import math
+
+    import pytest
+
+    from edge.errors import UserError
+    from edge.garden.policy import (
+        AlphaGardenAnalyticPolicy,
+        AnalyticConfig,
+        size_normalised_shares,
+    )
+
+    seen = {"kale": 0.30, "sorrel": 0.35, "cilantro": 0.35}
+    v = size_normalised_shares(seen)
+    assert math.isclose(sum(v.values()), 1.0)
+    mean_r = (37 + 10 + 19) / 3
+    assert math.isclose(v["kale"] / v["sorrel"], 0.30 * (mean_r / 37) ** 2
+                        / (0.35 * (mean_r / 10) ** 2))
+    assert v["kale"] < 0.17 < v["sorrel"]
+    assert size_normalised_shares({"kale": 0.0}) == {}
+    state = _dominated_state()
+    for policy_type in (AnalyticPolicy, AlphaGardenAnalyticPolicy):
+        raw = policy_type().decide(state, rng=np.random.default_rng(0), shares=seen)
+        assert "big" in {d.plant_id for d in raw}, policy_type
+        normalised = policy_type(config=AnalyticConfig(share_basis="normalised")).decide(
+            state, rng=np.random.default_rng(0), shares=seen)
+        assert "big" not in {d.plant_id for d in normalised}, policy_type
+        assert all("size-normalised canopy" in d.reason for d in normalised)
+    made = make_policy("analytic", load_parameter_set("calibrated"), share_basis="normalised")
+    assert isinstance(made, AlphaGardenAnalyticPolicy)
+    assert made.config.share_basis == "normalised"
+    with pytest.raises(UserError, match="unknown share basis 'cells'"):
+        AnalyticConfig(share_basis="cells")  # type: ignore[arg-type]
