@@ -120,6 +120,22 @@ def test_the_twin_cut_models_come_from_the_configuration() -> None:
     assert healing.twin.cut_models()["shears"].recovery_days == 3
 
 
+def test_the_demo_passes_how_the_policy_cuts_to_its_halves() -> None:
+    from edge.app.demo import DemoOptions, half_config
+    from edge.errors import UserError
+
+    options = DemoOptions(cuts_per_plant="per-window", over_representation="normalised",
+                          out=Path("unused"))
+    garden = half_config(options, "pruned", "right", "analytic").garden
+    assert garden.cuts_per_plant == "per-window" and garden.over_representation == "normalised"
+    plain = half_config(DemoOptions(out=Path("unused")), "pruned", "right", "analytic").garden
+    assert plain.cuts_per_plant == "one" and plain.over_representation == "canopy"
+    with pytest.raises(UserError, match="--cuts-per-plant must be one or per-window"):
+        DemoOptions(cuts_per_plant="twice", out=Path("unused"))
+    with pytest.raises(UserError, match="--over-representation must be canopy or normalised"):
+        DemoOptions(over_representation="cells", out=Path("unused"))
+
+
 def test_check_config_lists_what_is_still_to_be_measured(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
