@@ -27,6 +27,8 @@ from edge.app.garden_report import (
     PAPER_1R,
     HalfReport,
     collect_journal,
+    csv_value,
+    day_figures,
     day_series,
     fmt_figure,
     mean_finite,
@@ -58,14 +60,10 @@ def collect(run: HalfRun, journal_path: Path) -> HalfReport:
     out = collect_journal(journal_path, run.name)
     world = _world(run)
     for day, metrics in world.seen.items():
-        out.truth[day] = {"coverage": float(metrics.coverage),
-                          "diversity": float(metrics.diversity),
-                          "normalised": {k: float(v) for k, v in metrics.normalised.items()}}
+        out.truth[day] = day_figures(metrics.coverage, metrics.diversity, metrics.normalised)
     for day, (_, metrics) in world.history.items():
-        out.disks_truth[day] = {"coverage": float(metrics.coverage),
-                                "diversity": float(metrics.diversity),
-                                "normalised": {k: float(v)
-                                               for k, v in metrics.normalised.items()}}
+        out.disks_truth[day] = day_figures(metrics.coverage, metrics.diversity,
+                                           metrics.normalised)
     for day, state in out.states.items():
         true_state = world.history.get(day, (None, None))[0]
         if true_state is None:
@@ -129,9 +127,10 @@ def write_report(run: DemoRun) -> Path:
         for h in halves:
             for d in days:
                 p, t, k = h.pipeline.get(d, {}), h.truth.get(d, {}), h.disks_truth.get(d, {})
-                w.writerow([d, h.name, p.get("coverage"), p.get("diversity"),
-                            t.get("coverage"), t.get("diversity"), k.get("coverage"),
-                            k.get("diversity"), h.tracking_iou.get(d)])
+                w.writerow([csv_value(v) for v in (
+                    d, h.name, p.get("coverage"), p.get("diversity"), t.get("coverage"),
+                    t.get("diversity"), k.get("coverage"), k.get("diversity"),
+                    h.tracking_iou.get(d))])
 
     table_md = write_table(out, table_ii(unpruned, pruned))
     write_prunes(out / "prunes.csv", pruned.prunes + unpruned.prunes,

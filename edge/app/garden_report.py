@@ -81,10 +81,20 @@ class HalfReport:
         return out
 
 
-def _figures(coverage: float, diversity: float, normalised: Mapping[str, float]
-             ) -> dict[str, Any]:
-    return {"coverage": float(coverage), "diversity": float(diversity),
+def day_figures(coverage: float, diversity: float, normalised: Mapping[str, float]
+                ) -> dict[str, Any]:
+    """A day's figures as the report holds them: the diversity NaN (undefined, so left out of
+    plots, tables and CSVs) on a day without any canopy."""
+    defined = float(diversity) if coverage > 0 else float("nan")
+    return {"coverage": float(coverage), "diversity": defined,
             "normalised": {k: float(v) for k, v in normalised.items()}}
+
+
+def csv_value(value: Any) -> Any:
+    """A value as the report's CSVs write it: empty where not measured or undefined."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return ""
+    return value
 
 
 def find_image(journaled: str, cycle: int, day: int, images_dir: Path | None) -> Path | None:
@@ -134,14 +144,14 @@ def collect_journal(journal_path: Path, name: str, *, cycle: int | None = None,
 
         out = HalfReport(name, cycle)
         for row in rows("metrics"):
-            out.pipeline[int(row["day"])] = _figures(row["coverage"], row["diversity"],
-                                                     json.loads(row["normalised"]))
+            out.pipeline[int(row["day"])] = day_figures(row["coverage"], row["diversity"],
+                                                        json.loads(row["normalised"]))
         for row in rows("states"):
             state = GardenState.from_dict(json.loads(row["state"]))
             day = int(row["day"])
             out.states[day] = state
             m = metrics_from_state(state)
-            out.disks[day] = _figures(m.coverage, m.diversity, m.normalised)
+            out.disks[day] = day_figures(m.coverage, m.diversity, m.normalised)
         for row in rows("images"):
             if row["status"] == "ok" and row["path"]:
                 day = int(row["day"])
@@ -212,7 +222,7 @@ def write_table(out: Path, table: tuple[str, list[list[str | float | None]]]) ->
     markdown, rows = table
     (out / "table_ii.md").write_text(markdown + "\n")
     with (out / "table_ii.csv").open("w", newline="") as f:
-        csv.writer(f).writerows([["" if v is None else v for v in row] for row in rows])
+        csv.writer(f).writerows([[csv_value(v) for v in row] for row in rows])
     return markdown
 
 
@@ -356,8 +366,9 @@ def write_garden_report(half: HalfReport, out: Path, *, title: str,
         for d in days:
             p, k = half.pipeline.get(d, {}), half.disks.get(d, {})
             cuts = sum(1 for x in half.prunes if x["day"] == d and x["status"] == "done")
-            writer.writerow([d, p.get("coverage"), p.get("diversity"), k.get("coverage"),
-                             k.get("diversity"), cuts, water.get(d, 0.0)])
+            writer.writerow([csv_value(v) for v in (
+                d, p.get("coverage"), p.get("diversity"), k.get("coverage"),
+                k.get("diversity"), cuts, water.get(d, 0.0))])
     last = half.last_day()
     table = write_table(out, type_table([
         ("paper 1L (no pruning)", PAPER_1L), ("paper 1R (rotary)", PAPER_1R),

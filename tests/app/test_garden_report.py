@@ -1,12 +1,20 @@
 """The parts of a garden's report that need no garden: finding moved captures, choosing
-the overlay days, and a journal of the first schema gaining the metrics table."""
+the overlay days, a journal of the first schema gaining the metrics table, and days
+without a canopy, whose diversity is undefined."""
 
 from __future__ import annotations
 
 import sqlite3
 from pathlib import Path
 
-from edge.app.garden_report import HalfReport, find_image, overlay_days
+from edge.app.garden_report import (
+    HalfReport,
+    collect_journal,
+    csv_value,
+    day_figures,
+    find_image,
+    overlay_days,
+)
 from edge.app.journal import SCHEMA_VERSION, Journal
 
 
@@ -20,6 +28,23 @@ def test_a_capture_moved_with_its_archive_is_found_under_images(tmp_path: Path) 
         "090000.jpg"
     assert find_image(journaled, 2, 31, None) is None
     assert find_image(journaled, 2, 32, archive) is None
+
+
+def test_a_day_without_canopy_has_no_diversity_in_the_report(tmp_path: Path) -> None:
+    """The entropy of an empty canopy is 0 / 0: the journal's 0.0 of such a day is left out
+    of the report (NaN, an empty CSV cell), while a tiny canopy keeps its figure."""
+    import math
+
+    empty = day_figures(0.0, 0.0, {"kale": 0.0})
+    assert empty["coverage"] == 0.0 and math.isnan(empty["diversity"])
+    assert day_figures(0.0001, 0.26, {"kale": 0.0001})["diversity"] == 0.26
+    assert [csv_value(v) for v in (None, math.nan, 0.0, 3, "x")] == ["", "", 0.0, 3, "x"]
+    with Journal(tmp_path / "j.sqlite") as journal:
+        for day, coverage, diversity in ((1, 0.0, 0.0), (2, 0.001, 0.5)):
+            journal.save_metrics(1, day, coverage, diversity, {"kale": coverage}, "onnx")
+        journal.plan("c1/d2/-/irrigate", 1, 2, "-", "irrigate")  # cycle 1 holds work
+    half = collect_journal(tmp_path / "j.sqlite", "garden")
+    assert math.isnan(half.pipeline[1]["diversity"]) and half.pipeline[2]["diversity"] == 0.5
 
 
 def test_overlay_days_are_the_papers_else_spread_over_the_range() -> None:
