@@ -43,7 +43,8 @@ def normalised_entropy(values: Sequence[float]) -> float:
         return 0.0
     p = v / v.sum()
     p = p[p > 0]
-    return float(-(p * np.log(p)).sum() / math.log(v.size))
+    # max: one type alone gives -0.0, which a report would print as "-0.0"
+    return max(0.0, float(-(p * np.log(p)).sum() / math.log(v.size)))
 
 
 def metrics_from_type_coverage(per_type: Mapping[str, float], coverage: float) -> GardenMetrics:

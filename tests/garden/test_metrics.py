@@ -34,6 +34,7 @@ def test_entropy_edge_cases():
     assert normalised_entropy([0.2, 0.2, 0.2]) == pytest.approx(1.0)
     # one type only, others absent: no diversity
     assert normalised_entropy([0.5, 0.0, 0.0]) == 0.0
+    assert str(normalised_entropy([0.5, 0.0, 0.0])) == "0.0"  # not -0.0 in a report's CSV
 
 
 def test_label_map_metrics_by_hand():
