@@ -229,7 +229,9 @@ def _demo(args: argparse.Namespace) -> int:
             last = next((e for e in reversed(run.events) if e["type"] == "state estimated"),
                         None)
             cuts = sum(1 for e in run.events if e["type"] == "pruned")
-            figures = f"coverage {last['coverage']:.2f} diversity {last['diversity']:.2f}" \
+            # the diversity of a bed without any canopy is undefined (0 / 0)
+            diversity = f"{last['diversity']:.2f}" if last and last["coverage"] > 0 else "-"
+            figures = f"coverage {last['coverage']:.2f} diversity {diversity}" \
                 if last else "no estimate yet"
             parts.append(f"{run.name}: {figures}" + (f", {cuts} cuts" if cuts else ""))
         day = min(r.done_day for r in runs)

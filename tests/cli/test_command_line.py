@@ -3,6 +3,7 @@ outputs, lossy masks, and the training tools without the train extra."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -41,6 +42,17 @@ def test_a_demo_report_folder_that_cannot_be_written_is_one_line(tmp_path: Path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip() == (f"polyprune: --out {blocker / 'x'}: cannot write the report"
                                    " there (Not a directory)")
+
+
+def test_the_demos_progress_leaves_out_the_diversity_of_an_empty_bed(tmp_path: Path):
+    proc = subprocess.run([*POLYPRUNE, "demo", "--days", "3", "--out", str(tmp_path / "d")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    days = {line.split("day ")[1].split("/")[0].strip(): line
+            for line in proc.stderr.splitlines() if "] day " in line}
+    assert "coverage 0.00 diversity - |" in days["1"]  # no canopy yet: 0 / 0
+    assert re.search(r"pruned: coverage 0\.\d\d diversity \d\.\d\d", days["3"])  # leaves up
+    assert proc.stdout.startswith("demo done in ")
 
 
 def test_a_lossy_mask_format_is_refused(tmp_path: Path, capsys):
