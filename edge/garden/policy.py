@@ -23,7 +23,7 @@ import numpy as np
 
 from edge.errors import UserError
 from edge.garden.cuts import CUT_EFFECTS, CutEffect, cut_plant
-from edge.garden.metrics import metrics_from_labels, owner_map
+from edge.garden.metrics import metrics_from_labels, metrics_from_type_coverage, owner_map
 from edge.garden.sim import AG_RANDOM_POINT_BOUNDS_CM, AG_RANDOM_POINTS, GardenSimulator
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
@@ -177,10 +177,7 @@ def canopy_shares(labels: np.ndarray, type_names: Sequence[str]) -> dict[str, fl
 def size_normalised_shares(shares: Mapping[str, float]) -> dict[str, float]:
     """Canopy shares turned into shares of the paper's v_i = c_i (R / R_i)^2 (R_i each type's
     r_max, R their mean over the types given); empty when they sum to 0."""
-    catalog = plant_catalog()
-    r_max = {t: catalog.get(t).r_max_cm for t in shares}
-    mean_r = float(np.mean(list(r_max.values()))) if r_max else 0.0
-    v = {t: s * (mean_r / r_max[t]) ** 2 for t, s in shares.items()}
+    v = metrics_from_type_coverage(shares, sum(shares.values())).normalised
     total = sum(v.values())
     return {t: x / total for t, x in v.items()} if total > 0 else {}
 
