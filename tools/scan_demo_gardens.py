@@ -87,8 +87,9 @@ def main(argv: list[str] | None = None) -> int:
               and abs(s.coverage - TABLE_II_1L_TOTALS["coverage"]) <= COVERAGE_TOLERANCE)
         if ok:
             within.append(seed)
+        verdict = "yes" if ok else "no"
         row = (f"{seed:>6}{s.diversity:>11.3f}{s.coverage:>10.3f}{worst:>16}"
-               f"{errors[worst]:>+8.3f}  {'yes' if ok else 'no ':3}")
+               f"{errors[worst]:>+8.3f}  {verdict.ljust(3) if args.pruned else verdict}")
         if args.pruned:
             p = evaluate(params, [(placement, seed)], policy, cut=cut_effect("rotary"),
                          measure=demo_garden_metrics, shares=demo_garden_shares)
