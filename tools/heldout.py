@@ -68,7 +68,7 @@ def refuse_held_out(tool: str, garden_seeds: Iterable[int]) -> list[int]:
         raise HeldOutSeedError(
             f"{tool}: garden seeds {clash} are held-out gardens (tools/heldout.py,"
             f" {HELD_OUT_SEEDS[0]}-{HELD_OUT_SEEDS[-1]}); choose another --seed")
-    twin = [s for s in seeds if is_reserved(s)]  # the held-out ones are named above
+    twin = [s for s in seeds if s in TWIN_LOOKS_SEEDS]
     if twin:
         raise HeldOutSeedError(
             f"{tool}: garden seeds {twin[:5]}{' ...' if len(twin) > 5 else ''} are the looks"

@@ -57,7 +57,8 @@ def constant_upsampling(src: Path, dst: Path, tile_px: int, input_name: str = "i
     if not resizes:
         onnx.save(model, str(dst))
         return _side_multiple(graph)
-    probe = onnx.load(str(src))
+    probe = onnx.ModelProto()
+    probe.CopyFrom(model)
     del probe.graph.output[:]
     names = [t for n in resizes for t in (n.input[0], n.output[0])]
     probe.graph.output.extend(helper.make_empty_tensor_value_info(t) for t in names)
