@@ -23,10 +23,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from edge.garden.cuts import MIN_RADIUS_CM, CutEffect, prune_point
+from edge.garden.cuts import MIN_RADIUS_CM, ROTARY_REACH_CM, CutEffect, prune_point
 from edge.garden.policy import PruneDecision, ShareBasis, canopy_shares, make_policy
 from edge.garden.state import GardenState
 from edge.garden.types import ParameterSet, plant_catalog
@@ -38,8 +39,9 @@ from edge.perception.prunepoints import (
 )
 
 BASELINE_CROP_PX = 96
-# twice the rotary pruner's 4 cm reach: a plant's repeated cuts in a session take other leaves
-REPEAT_CUT_SEPARATION_CM = 8.0
+# twice the rotary pruner's reach: a plant's repeated cuts in a session take other leaves
+REPEAT_CUT_SEPARATION_CM = 2 * ROTARY_REACH_CM
+CutsPerPlant = Literal["one", "per-window"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,12 +96,13 @@ def plan_session(state: GardenState, policy_name: str, params: ParameterSet,
                  sensing: Sensing | None = None,
                  model: PrunePointModel | None = None,
                  cut: CutEffect | None = None,
-                 cuts_per_window: bool = False,
+                 cuts_per_plant: CutsPerPlant = "one",
                  share_basis: ShareBasis = "canopy") -> list[PlannedPrune]:
     """The session's cuts: the policy's decisions (over-representation judged on
     `share_basis`) with a point each, a plant named several times cut once or, with
-    `cuts_per_window`, once per naming (heavy: the `search` policy runs the simulator with
-    the tool's `cut` effect, the heatmap model runs ONNX; call it in the worker)."""
+    `cuts_per_plant="per-window"`, once per naming (heavy: the `search` policy runs the
+    simulator with the tool's `cut` effect, the heatmap model runs ONNX; call it in the
+    worker)."""
     policy = make_policy(policy_name, params, cut, share_basis=share_basis)
     shares = None
     if sensing is not None and sensing.day == state.day:
@@ -113,7 +116,7 @@ def plan_session(state: GardenState, policy_name: str, params: ParameterSet,
     for plant_id, times in named.items():
         reason = times[0].reason if len(times) == 1 else (
             f"{times[0].reason} (named by {len(times)} windows)")
-        rates = [d.rate for d in times] if cuts_per_window else [times[0].rate]
+        rates = [d.rate for d in times] if cuts_per_plant == "per-window" else [times[0].rate]
         planned += plan_cuts(state, plant_id, rates, reason, history=history,
                              sensing=sensing, model=model)
     return planned

@@ -97,7 +97,7 @@ class PruneSession:
                         plan_session, state, garden.config.garden.policy, garden.params, day,
                         history=history, sensing=self.sensing.sensing, model=self.prune_model,
                         cut=cut_effect(tool),
-                        cuts_per_window=garden.config.garden.cuts_per_plant == "per-window",
+                        cuts_per_plant=garden.config.garden.cuts_per_plant,
                         share_basis=garden.config.garden.over_representation))
             stamp = manual_stamp(garden.clock.now()) if manual else None
             name = f"{action}@{stamp}" if stamp else action

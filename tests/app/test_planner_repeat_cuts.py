@@ -57,7 +57,7 @@ def test_a_plant_named_by_several_windows_is_cut_once_by_default():
 def test_per_window_cuts_give_a_plant_a_cut_for_each_naming_at_separate_points():
     state = _kale_over_sorrel()
     planned = plan_session(state, "analytic", load_parameter_set("calibrated"),
-                           sensing=_sensing(state), cuts_per_window=True)
+                           sensing=_sensing(state), cuts_per_plant="per-window")
     big = [p for p in planned if p.plant == "big"]
     assert len(big) == 3, [p.reason for p in planned]
     assert [p.cut_index for p in big] == [1, 2, 3]
