@@ -204,6 +204,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     from edge.app.demo import DemoOptions, run_demo
     from edge.app.demo_report import write_report
+    from edge.app.garden_report import defined_diversity, fmt_figure
 
     try:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -229,10 +230,11 @@ def _demo(args: argparse.Namespace) -> int:
             last = next((e for e in reversed(run.events) if e["type"] == "state estimated"),
                         None)
             cuts = sum(1 for e in run.events if e["type"] == "pruned")
-            # the diversity of a bed without any canopy is undefined (0 / 0)
-            diversity = f"{last['diversity']:.2f}" if last and last["coverage"] > 0 else "-"
-            figures = f"coverage {last['coverage']:.2f} diversity {diversity}" \
-                if last else "no estimate yet"
+            figures = "no estimate yet"
+            if last:
+                diversity = fmt_figure(defined_diversity(last["coverage"], last["diversity"]),
+                                       digits=2)
+                figures = f"coverage {last['coverage']:.2f} diversity {diversity}"
             parts.append(f"{run.name}: {figures}" + (f", {cuts} cuts" if cuts else ""))
         day = min(r.done_day for r in runs)
         print(f"[{time.perf_counter() - t0:5.0f} s] day {day:2d}/{args.days}  "

@@ -81,12 +81,17 @@ class HalfReport:
         return out
 
 
+def defined_diversity(coverage: float, diversity: float) -> float:
+    """The diversity as reports show it: NaN (undefined, 0 / 0) on a bed without any canopy,
+    where the metrics give 0.0."""
+    return float(diversity) if coverage > 0 else float("nan")
+
+
 def day_figures(coverage: float, diversity: float, normalised: Mapping[str, float]
                 ) -> dict[str, Any]:
-    """A day's figures as the report holds them: the diversity NaN (undefined, so left out of
-    plots, tables and CSVs) on a day without any canopy."""
-    defined = float(diversity) if coverage > 0 else float("nan")
-    return {"coverage": float(coverage), "diversity": defined,
+    """A day's figures as the report holds them, the diversity as `defined_diversity` (so
+    left out of plots, tables and CSVs on a day without any canopy)."""
+    return {"coverage": float(coverage), "diversity": defined_diversity(coverage, diversity),
             "normalised": {k: float(v) for k, v in normalised.items()}}
 
 
@@ -190,9 +195,9 @@ def collect_journal(journal_path: Path, name: str, *, cycle: int | None = None,
     return out
 
 
-def fmt_figure(value: float | None) -> str:
-    """A figure to three decimals, "-" when not measured."""
-    return "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
+def fmt_figure(value: float | None, digits: int = 3) -> str:
+    """A figure to `digits` decimals, "-" when not measured or undefined."""
+    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
 def type_table(columns: Sequence[tuple[str, Figures]]

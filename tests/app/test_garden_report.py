@@ -12,7 +12,9 @@ from edge.app.garden_report import (
     collect_journal,
     csv_value,
     day_figures,
+    defined_diversity,
     find_image,
+    fmt_figure,
     overlay_days,
 )
 from edge.app.journal import SCHEMA_VERSION, Journal
@@ -38,6 +40,9 @@ def test_a_day_without_canopy_has_no_diversity_in_the_report(tmp_path: Path) -> 
     empty = day_figures(0.0, 0.0, {"kale": 0.0})
     assert empty["coverage"] == 0.0 and math.isnan(empty["diversity"])
     assert day_figures(0.0001, 0.26, {"kale": 0.0001})["diversity"] == 0.26
+    assert math.isnan(defined_diversity(0.0, 0.0)) and defined_diversity(0.5, 0.0) == 0.0
+    assert fmt_figure(defined_diversity(0.0, 0.0), digits=2) == "-"
+    assert fmt_figure(0.26, digits=2) == "0.26" and fmt_figure(0.26) == "0.260"
     assert [csv_value(v) for v in (None, math.nan, 0.0, 3, "x")] == ["", "", 0.0, 3, "x"]
     with Journal(tmp_path / "j.sqlite") as journal:
         for day, coverage, diversity in ((1, 0.0, 0.0), (2, 0.001, 0.5)):
